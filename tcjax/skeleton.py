@@ -25,6 +25,23 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 
+def validate_parents(parents: Sequence[int], num_joints: int | None = None) -> tuple[int, ...]:
+    """``parents`` as a tuple of ints, checked: one root (-1) at index 0, every parent before its
+    child, and (if given) ``num_joints`` entries. ValueError naming ``parents`` otherwise."""
+    parents = tuple(int(p) for p in parents)
+    if num_joints is not None and len(parents) != num_joints:
+        raise ValueError(f"parents: expected length {num_joints}, got {len(parents)}")
+    if not parents or parents[0] != -1 or -1 in parents[1:]:
+        raise ValueError(f"parents: expected exactly one root (-1) at index 0, got {parents}")
+    bad = [j for j, p in enumerate(parents[1:], start=1) if not 0 <= p < j]
+    if bad:
+        raise ValueError(
+            f"parents: expected each parent to precede its child (topological order); "
+            f"joints {bad} break it, got {parents}"
+        )
+    return parents
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Skeleton:
     """A kinematic tree.
@@ -43,7 +60,6 @@ class Skeleton:
 
     def __post_init__(self) -> None:
         names = tuple(str(n) for n in self.names)
-        parents = tuple(int(p) for p in self.parents)
         offsets = np.array(self.offsets, dtype=np.float64)  # a private copy, then frozen
         n = len(names)
         if n == 0:
@@ -51,16 +67,7 @@ class Skeleton:
         if len(set(names)) != n:
             dupes = sorted({x for x in names if names.count(x) > 1})
             raise ValueError(f"names: expected unique names, got duplicates {dupes}")
-        if len(parents) != n:
-            raise ValueError(f"parents: expected length {n} (one per name), got {len(parents)}")
-        if parents[0] != -1 or -1 in parents[1:]:
-            raise ValueError(f"parents: expected exactly one root (-1) at index 0, got {parents}")
-        bad = [j for j, p in enumerate(parents[1:], start=1) if not 0 <= p < j]
-        if bad:
-            raise ValueError(
-                f"parents: expected each parent to precede its child (topological order); "
-                f"joints {[names[j] for j in bad]} break it"
-            )
+        parents = validate_parents(self.parents, n)
         if offsets.shape != (n, 3):
             raise ValueError(f"offsets: expected shape ({n}, 3), got {offsets.shape}")
         if not np.all(np.isfinite(offsets)):
