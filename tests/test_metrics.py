@@ -1,0 +1,87 @@
+"""The scorer: units (metres in, millimetres out), Procrustes alignment, grouping, subsets."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tcjax import metrics
+
+
+def _pose(rng, frames=4, joints=21):
+    return rng.normal(scale=0.4, size=(frames, joints, 3))
+
+
+def test_mpjpe_is_in_millimetres():
+    true = np.zeros((2, 3, 3))
+    pred = true.copy()
+    pred[..., 0] += 0.01  # one centimetre along x on every joint
+    assert metrics.mpjpe(pred, true) == pytest.approx(10.0)
+
+
+def test_mpjpe_matches_the_definition():
+    rng = np.random.default_rng(0)
+    true, pred = _pose(rng), _pose(rng)
+    expected = np.mean(np.sqrt(np.sum((pred - true) ** 2, axis=-1))) * 1000
+    assert metrics.mpjpe(pred, true) == pytest.approx(expected)
+
+
+def test_root_relative_ignores_a_global_shift_but_mpjpe_does_not():
+    rng = np.random.default_rng(1)
+    true = _pose(rng)
+    shifted = true + np.array([0.3, -0.1, 2.0])
+    assert metrics.root_relative_mpjpe(shifted, true) == pytest.approx(0.0, abs=1e-9)
+    assert metrics.mpjpe(shifted, true) > 1000
+
+
+def test_pa_mpjpe_removes_a_similarity_transform():
+    rng = np.random.default_rng(2)
+    true = _pose(rng)
+    rot = Rotation.random(random_state=3).as_matrix()
+    moved = 1.3 * true @ rot.T + np.array([1.0, 0.5, -0.2])
+    assert metrics.pa_mpjpe(moved, true) == pytest.approx(0.0, abs=1e-6)
+    assert metrics.mpjpe(moved, true) > 100
+
+
+def test_pa_never_reflects():
+    rng = np.random.default_rng(4)
+    true = _pose(rng, frames=1)
+    mirrored = true * np.array([-1.0, 1.0, 1.0])
+    aligned = metrics.procrustes_align(mirrored, true)
+    # A reflection would fit exactly; a proper rotation cannot, so some error must remain.
+    assert metrics.mpjpe(aligned, true) > 1.0
+    # The map applied is a positive-determinant similarity of the mirrored input.
+    src = mirrored[0] - mirrored[0].mean(0)
+    dst = aligned[0] - aligned[0].mean(0)
+    linear = np.linalg.lstsq(src, dst, rcond=None)[0]
+    assert np.linalg.det(linear) > 0
+
+
+def test_pa_is_no_worse_than_root_relative():
+    rng = np.random.default_rng(5)
+    true = _pose(rng)
+    pred = true + rng.normal(scale=0.05, size=true.shape)
+    assert metrics.pa_mpjpe(pred, true) <= metrics.root_relative_mpjpe(pred, true) + 1e-9
+
+
+def test_per_joint_and_per_group():
+    true = np.zeros((4, 2, 3))
+    pred = true.copy()
+    pred[:, 1, 2] = 0.02
+    pred[2:, 0, 0] = 0.04
+    per_joint = metrics.per_joint_mpjpe(pred, true, ["a", "b"])
+    assert per_joint == pytest.approx({"a": 20.0, "b": 20.0})
+    groups = metrics.per_group_mpjpe(pred, true, ["x", "x", "y", "y"])
+    assert groups == pytest.approx({"x": 10.0, "y": 30.0})
+
+
+def test_subset_selects_joints():
+    joints = np.arange(2 * 5 * 3, dtype=float).reshape(2, 5, 3)
+    np.testing.assert_array_equal(metrics.select_joints(joints, [4, 0]), joints[:, [4, 0]])
+
+
+@pytest.mark.parametrize("shape", [(3, 21, 2), (21,)])
+def test_bad_shapes_name_the_argument(shape):
+    with pytest.raises(ValueError, match="true"):
+        metrics.mpjpe(np.zeros(shape), np.zeros(shape))
+    with pytest.raises(ValueError, match="pred"):
+        metrics.mpjpe(np.zeros((3, 21, 3)), np.zeros((3, 20, 3)))
