@@ -8,8 +8,7 @@ truth before these functions.
   absolute positions.
 - ``root_relative_mpjpe``: both skeletons translated so that their root joints coincide.
 - ``pa_mpjpe``: after the similarity transform (rotation, uniform scale, translation) that best
-  aligns
-  the estimate to the ground truth per frame (Procrustes analysis, Umeyama 1991).
+  aligns the estimate to the ground truth per frame (Procrustes analysis, Umeyama 1991).
 """
 
 from __future__ import annotations
