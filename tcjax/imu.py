@@ -1,0 +1,162 @@
+"""The inertial stream (paper §3.2.2): IMU orientations → bone orientations → forward kinematics.
+
+Each of the 13 Xsens IMUs is rigidly strapped to a bone. Two calibrations per sequence map its raw
+orientation (sensor → IMU-world) into the Vicon world: ``q_bone`` (sensor relative to the bone)
+and ``q_ref`` (IMU-world relative to the Vicon world). The bone's global orientation is
+
+    q_bone_world = q_ref ⊗ q_imu ⊗ conj(q_bone)        (TotalCapture-Toolbox; wxyz, Hamilton)
+
+(:func:`bone_orientations`). An IMU measures the global rotation of its bone's START joint
+(``tcjax.skeleton.IMU_BONES``). :func:`imu_pose` then runs FK from the root: a measured joint
+takes its measured global rotation — its local rotation is ``R_global[parent]ᵀ R_measured``
+against the parent's FK rotation — and an unmeasured joint keeps a fixed local rotation
+(``rest_local``: identity by default, and ``REST_ROOT_ROTATION`` for an unmeasured root).
+
+Placing the stream in the world. IMUs give no position. At test time no ground truth may be used, so
+the caller passes the root position: the project uses the performer centre found from the PVH
+(``tcjax.pvh.find_performer_centre``, no ground truth) plus the subject's rest offset from that
+centre to Hips. With ``root_position_Tx3=None`` the joints are root-relative (Hips at the origin),
+which is always available.
+
+NaN policy. Lost sensor frames arrive as NaN quaternions. They are never replaced (no identity, no
+hold-last-value): NaN propagates through the math to the outputs that depend on it — the bone's
+own rotation and every joint below it — while the rest of the frame stays finite. ``valid_T`` is
+False for every frame with any non-finite sensor rotation or root position; callers must mask or
+drop those frames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.typing import ArrayLike
+
+from tcjax import kinematics, rotations
+from tcjax.skeleton import REST_ROOT_ROTATION, Skeleton, imu_joint_indices
+
+
+class ImuPose(NamedTuple):
+    """The IMU FK solve over T frames (J joints)."""
+
+    R_global_TxJx3x3: jax.Array  # global joint rotations
+    joints_TxJx3: jax.Array  # joint positions, metres (root-relative if no root position given)
+    R_local_TxJx3x3: jax.Array  # the local rotations in effect (measured ones solved)
+    valid_T: jax.Array  # bool: every sensor rotation and the root position finite
+
+
+def _float_array(x: ArrayLike) -> jax.Array:
+    x = jnp.asarray(x)
+    return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.result_type(float))
+
+
+def _shape_error(name: str, expected: str, got: tuple[int, ...]) -> ValueError:
+    return ValueError(f"{name}: expected shape {expected}, got {got}")
+
+
+def bone_orientations(
+    q_imu_wxyz: ArrayLike, q_bone_wxyz: ArrayLike, q_ref_wxyz: ArrayLike
+) -> jax.Array:
+    """Global bone rotations ``(..., N, 3, 3)`` from raw IMU quaternions.
+
+    Args:
+      q_imu_wxyz: (..., N, 4) sensor → IMU-world orientations (N = 13 for TotalCapture).
+      q_bone_wxyz: (N, 4) per-sensor bone calibration (sensor relative to bone); broadcasts.
+      q_ref_wxyz: (N, 4) per-sensor reference calibration (IMU-world → Vicon world); broadcasts.
+
+    Returns ``R(q_ref ⊗ q_imu ⊗ conj(q_bone))``; quaternions need not be unit (they are normalised).
+    """
+    q_imu = _float_array(q_imu_wxyz)
+    if q_imu.ndim < 2 or q_imu.shape[-1] != 4:
+        raise _shape_error("q_imu_wxyz", "(..., N, 4)", q_imu.shape)
+    n = q_imu.shape[-2]
+    calib = {"q_bone_wxyz": _float_array(q_bone_wxyz), "q_ref_wxyz": _float_array(q_ref_wxyz)}
+    for name, q in calib.items():
+        if q.ndim < 2 or q.shape[-2:] != (n, 4):
+            raise _shape_error(name, f"(..., {n}, 4) to match q_imu_wxyz", q.shape)
+    q = rotations.quat_multiply(calib["q_ref_wxyz"], q_imu)
+    q = rotations.quat_multiply(q, rotations.quat_conjugate(calib["q_bone_wxyz"]))
+    return rotations.quat_wxyz_to_matrix(q)
+
+
+def default_rest_local(skeleton: Skeleton, measured_joints: Sequence[int]) -> np.ndarray:
+    """(J, 3, 3) fixed local rotations for unmeasured joints: identity, and ``REST_ROOT_ROTATION``
+    for the root when no IMU measures it (so the rest pose stands upright, +y up)."""
+    rest = np.tile(np.eye(3), (skeleton.num_joints, 1, 1))
+    if 0 not in measured_joints:
+        rest[0] = REST_ROOT_ROTATION
+    return rest
+
+
+def _measured_indices(skeleton: Skeleton, measured_joints: Sequence[int] | None) -> tuple[int, ...]:
+    """The measured joint indices, defaulting to the skeleton's IMU start joints; checked."""
+    if measured_joints is None:
+        return imu_joint_indices(skeleton)
+    indices = tuple(int(j) for j in measured_joints)
+    J = skeleton.num_joints
+    if len(set(indices)) != len(indices) or not all(0 <= j < J for j in indices):
+        raise ValueError(f"measured_joints: expected distinct indices in [0, {J}), got {indices}")
+    return indices
+
+
+def imu_pose(
+    R_bone_world_TxNx3x3: ArrayLike,
+    skeleton: Skeleton,
+    root_position_Tx3: ArrayLike | None = None,
+    rest_local_Jx3x3: ArrayLike | None = None,
+    measured_joints: Sequence[int] | None = None,
+    offsets_Jx3: ArrayLike | None = None,
+) -> ImuPose:
+    """Pose from measured bone rotations by forward kinematics from the root (paper §3.2.2).
+
+    Args:
+      R_bone_world_TxNx3x3: (T, N, 3, 3) global rotations of the N measured joints, e.g. from
+        :func:`bone_orientations`, in ``measured_joints`` order.
+      skeleton: the tree (static under jit: it hashes by value).
+      root_position_Tx3: (T, 3) root position in metres; None → root-relative joints.
+      rest_local_Jx3x3: (J, 3, 3) fixed local rotations of the unmeasured joints (rows of measured
+        joints are ignored); None → :func:`default_rest_local`.
+      measured_joints: N distinct joint indices; None → ``imu_joint_indices(skeleton)``.
+      offsets_Jx3: (J, 3) rest offsets in metres (e.g. a subject's); None → ``skeleton.offsets``.
+
+    Returns:
+      ``ImuPose`` (see the module docstring for how NaN frames are flagged in ``valid_T``).
+    """
+    measured_joints = _measured_indices(skeleton, measured_joints)
+    J, n = skeleton.num_joints, len(measured_joints)
+    R_bone = _float_array(R_bone_world_TxNx3x3)
+    if R_bone.ndim != 4 or R_bone.shape[1:] != (n, 3, 3):
+        raise _shape_error("R_bone_world_TxNx3x3", f"(T, {n}, 3, 3)", R_bone.shape)
+    T = R_bone.shape[0]
+    if root_position_Tx3 is None:
+        root = jnp.zeros((T, 3), R_bone.dtype)
+    else:
+        root = _float_array(root_position_Tx3)
+        if root.shape != (T, 3):
+            raise _shape_error("root_position_Tx3", f"({T}, 3)", root.shape)
+    if rest_local_Jx3x3 is None:
+        rest_local_Jx3x3 = default_rest_local(skeleton, measured_joints)
+    rest = _float_array(rest_local_Jx3x3)
+    if rest.shape != (J, 3, 3):
+        raise _shape_error("rest_local_Jx3x3", f"({J}, 3, 3)", rest.shape)
+    offsets = _float_array(skeleton.offsets if offsets_Jx3 is None else offsets_Jx3)
+    if offsets.shape != (J, 3):
+        raise _shape_error("offsets_Jx3", f"({J}, 3)", offsets.shape)
+
+    index = np.asarray(measured_joints, dtype=np.int32)
+    measured_J = np.zeros(J, dtype=bool)
+    measured_J[index] = True
+    R_measured = jnp.broadcast_to(jnp.eye(3, dtype=R_bone.dtype), (T, J, 3, 3))
+    R_measured = R_measured.at[:, index].set(R_bone)
+
+    def one_frame(R_meas_Jx3x3, root_3):
+        return kinematics.forward_kinematics_measured(
+            rest, R_meas_Jx3x3, measured_J, root_3, offsets, skeleton.parents
+        )
+
+    R_global, joints, R_local = jax.vmap(one_frame)(R_measured, root)
+    valid = jnp.all(jnp.isfinite(R_bone), axis=(1, 2, 3)) & jnp.all(jnp.isfinite(root), axis=1)
+    return ImuPose(R_global, joints, R_local, valid)
