@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import pickle
 import re
 import tempfile
 from pathlib import Path
@@ -215,33 +216,24 @@ def test_calibration_writer_refuses_tangential(tmp_path):
         tc.write_calibration(tmp_path / "calibration.cal", [cam])
 
 
-@FAST
-@given(
-    joints=hnp.arrays(
-        np.float32, st.tuples(st.integers(1, 6), st.just(J), st.just(3)), elements=floats32(-10, 10)
-    )
+@pytest.mark.parametrize(
+    "write, read, group, field",
+    [
+        (tc.write_vicon_positions, tc.read_vicon_positions, 3, "joints_TxJx3"),
+        (tc.write_vicon_orientations, tc.read_vicon_orientations, 4, "quat_wxyz_TxJx4"),
+    ],
 )
-def test_vicon_positions_round_trip(joints):
+@FAST
+@given(data=st.data())
+def test_vicon_round_trip(write, read, group, field, data):
+    shape = (data.draw(st.integers(1, 6)), J, group)
+    values = data.draw(hnp.arrays(np.float32, shape, elements=floats32(-10, 10)))
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "gt_skel_gbl_pos.txt"
-        tc.write_vicon_positions(path, joints)
-        back = tc.read_vicon_positions(path)
-    np.testing.assert_array_equal(back.joints_TxJx3, joints)
+        path = Path(d) / "gt.txt"
+        write(path, values)
+        back = read(path)
+    np.testing.assert_array_equal(getattr(back, field), values)
     assert back.names == tc.VICON_JOINTS and back.valid_T.all()
-
-
-@FAST
-@given(
-    quat=hnp.arrays(
-        np.float32, st.tuples(st.integers(1, 6), st.just(J), st.just(4)), elements=floats32(-1, 1)
-    )
-)
-def test_vicon_orientations_round_trip(quat):
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "gt_skel_gbl_ori.txt"
-        tc.write_vicon_orientations(path, quat)
-        back = tc.read_vicon_orientations(path)
-    np.testing.assert_array_equal(back.quat_wxyz_TxJx4, quat)
 
 
 @FAST
@@ -560,6 +552,12 @@ def test_calibration_bad_input(tmp_path):
     path.write_text(CALIBRATION_CAL.replace("0 1079 0 1919", "0 1079 0", 1))
     with pytest.raises(tc.FormatError, match=where(path, 2) + " expected 'min_row"):
         tc.read_calibration(path)
+
+
+def test_format_error_pickles():
+    e = pickle.loads(pickle.dumps(tc.FormatError("/x/gt_skel_gbl_pos.txt", 7, "bad")))
+    assert isinstance(e, ValueError) and (e.path, e.line) == (Path("/x/gt_skel_gbl_pos.txt"), 7)
+    assert str(e) == "/x/gt_skel_gbl_pos.txt:7: bad"
 
 
 def test_corrupt_video(tmp_path):

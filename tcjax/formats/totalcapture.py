@@ -74,8 +74,13 @@ class FormatError(ValueError):
     def __init__(self, path: PathLike, line: int | None, message: str):
         self.path = Path(path)
         self.line = line
+        self.message = message
         where = f"{self.path}" if line is None else f"{self.path}:{line}"
         super().__init__(f"{where}: {message}")
+
+    def __reduce__(self):
+        # Data-loading workers pickle exceptions; the default would call FormatError(str(self)).
+        return (FormatError, (self.path, self.line, self.message))
 
 
 # ----------------------------------------------------------------------------- containers
@@ -196,6 +201,14 @@ def _parse_int(path: PathLike, lineno: int, token: str, what: str) -> int:
         raise FormatError(path, lineno, f"expected an integer ({what}), found {token!r}") from None
 
 
+def _header_ints(path: PathLike, line: str, fields: tuple[str, ...]) -> list[int]:
+    """The integers of a header line (line 1) holding exactly ``fields``."""
+    tokens = line.split()
+    if len(tokens) != len(fields):
+        raise FormatError(path, 1, f"expected '{' '.join(fields)}', found {line!r}")
+    return [_parse_int(path, 1, t, f) for t, f in zip(tokens, fields, strict=True)]
+
+
 def _check_names(
     path: PathLike,
     names: Sequence[str],
@@ -298,11 +311,7 @@ def read_calibration(path: PathLike) -> list[Camera]:
     OpenCV ``k1``; orders 2 and 3 add ``k2``, ``k3``), three rows of R, and t in metres.
     """
     lines = _read_lines(path)
-    header = lines[0].split()
-    if len(header) != 2:
-        raise FormatError(path, 1, f"expected 'num_cameras distortion_order', found {lines[0]!r}")
-    n_cams = _parse_int(path, 1, header[0], "number of cameras")
-    order = _parse_int(path, 1, header[1], "distortion order")
+    n_cams, order = _header_ints(path, lines[0], ("num_cameras", "distortion_order"))
     if n_cams < 1:
         raise FormatError(path, 1, f"number of cameras must be positive, found {n_cams}")
     if not 0 <= order <= len(_RADIAL_SLOTS):
@@ -474,6 +483,8 @@ def write_vicon_orientations(
 
 # ----------------------------------------------------------------------------- Xsens sensor files
 
+_SENSOR_HEADER = ("n_sensors", "n_frames")
+
 
 def _read_sensor_blocks(
     path: PathLike, n_values: int, expected_names: Sequence[str] | None, allow_nan: bool
@@ -481,11 +492,7 @@ def _read_sensor_blocks(
     """``<n_sensors>\\t<n_frames>``, then per frame its index (from 1) and one line per sensor
     ``Name v1 .. v_n_values`` → (names, values TxSxn_values float64, valid_T)."""
     lines = _read_lines(path)
-    header = lines[0].split()
-    if len(header) != 2:
-        raise FormatError(path, 1, f"expected '<n_sensors> <n_frames>', found {lines[0]!r}")
-    n_sensors = _parse_int(path, 1, header[0], "number of sensors")
-    n_frames = _parse_int(path, 1, header[1], "number of frames")
+    n_sensors, n_frames = _header_ints(path, lines[0], _SENSOR_HEADER)
     if n_sensors < 1 or n_frames < 0:
         raise FormatError(path, 1, f"bad counts: {n_sensors} sensors, {n_frames} frames")
     block = n_sensors + 1
@@ -613,12 +620,12 @@ def read_imu_calibration(
     path: PathLike, *, expected_names: Sequence[str] | None = XSENS_SITES
 ) -> ImuCalibration:
     """Reads ``*_calib_imu_bone.txt`` or ``*_calib_imu_ref.txt``: a count line, then per sensor
-    ``Name qx qy qz qw`` (scalar last, unlike the sensor files); returned as wxyz."""
+    ``Name qx qy qz qw`` (scalar last, unlike the sensor files); returned as wxyz.
+
+    A NaN is always an error here: there is no frame to mask, the whole sequence depends on it.
+    """
     lines = _read_lines(path)
-    header = lines[0].split()
-    if len(header) != 1:
-        raise FormatError(path, 1, f"expected the number of sensors, found {lines[0]!r}")
-    n = _parse_int(path, 1, header[0], "number of sensors")
+    (n,) = _header_ints(path, lines[0], ("n_sensors",))
     if len(lines) - 1 != n:
         raise FormatError(
             path, 1, f"header says {n} sensors, the file holds {len(lines) - 1} lines"
@@ -967,11 +974,8 @@ def _count_text_lines(path: Path) -> int:
 def _count_sensor_frames(path: Path) -> int:
     """Frames of a ``.sensors`` file from its line count, checked against its header."""
     with open(path, "rb") as f:
-        header = f.readline().split()
-    if len(header) != 2:
-        raise FormatError(path, 1, "expected '<n_sensors> <n_frames>'")
-    n_sensors = _parse_int(path, 1, header[0].decode(), "number of sensors")
-    n_frames = _parse_int(path, 1, header[1].decode(), "number of frames")
+        header = f.readline().decode("utf-8", errors="replace")
+    n_sensors, n_frames = _header_ints(path, header, _SENSOR_HEADER)
     body = _count_text_lines(path) - 1
     if body % (n_sensors + 1) or body // (n_sensors + 1) != n_frames:
         raise FormatError(
