@@ -1,0 +1,455 @@
+"""The data feed: tfds data source → per-frame caches → grain loaders, look-back windows, rotation.
+
+Everything here works on the per-frame dataset example of docs/conventions.md ("The dataset
+example"), read through any random-access source (``len`` and ``[i]`` returning such dicts): the
+real one is ``tfds.data_source("total_capture/pvh", split=..., data_dir=...)``.
+
+Coordinates. Networks regress joints *relative to the frame's volume centre* (metres, world axes),
+so a 30³ grid that follows the performer sees the same targets wherever the performer stands.
+``targets = joints - volume_centre``; add the centre back for world metres and for MPJPE.
+
+Caches. The temporal and fusion stages train on per-frame estimates, not on volumes. One pass
+over a split stores its index (subject, sequence, frame), ground truth, volume centres and raw IMU
+readings as ``.npy`` files in a cache directory; later stages add one ``(N, J, 3)`` world-metre
+array per stream (``pvh``, ``imu``, ``pvh_tsp``, …). :class:`FrameArrays` memory-maps them so
+grain worker processes share them instead of receiving copies.
+
+Windows. :func:`window_rows` gives, for every frame, the rows of the ``look_back`` frames ending at
+it, never crossing a segment (a sequence, or its held-out part). A frame closer than ``look_back``
+to its segment's start repeats the segment's first frame, so every frame gets an estimate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import grain
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from tcjax import rotations
+
+NUM_IMUS = 13
+
+# The keys tcjax.input reads from a dataset example: trailing shape (None = any size), dtype.
+_EXAMPLE_SPEC: dict[str, tuple[tuple[int | None, ...], Any]] = {
+    "subject": ((), np.integer),
+    "frame": ((), np.integer),
+    "num_frames": ((), np.integer),
+    "volume_centre": ((3,), np.floating),
+    "volume_extent": ((), np.floating),
+    "imu_quat_wxyz": ((NUM_IMUS, 4), np.floating),
+    "imu_bone_wxyz": ((NUM_IMUS, 4), np.floating),
+    "imu_ref_wxyz": ((NUM_IMUS, 4), np.floating),
+    "joints": ((None, 3), np.floating),
+    "bone_offsets": ((None, 3), np.floating),
+}
+
+
+def check_example(example: Mapping[str, Any], *, with_volume: bool = True) -> None:
+    """Raises ValueError naming the key, expected and actual shape/dtype of a malformed example."""
+    spec = dict(_EXAMPLE_SPEC)
+    if with_volume:
+        spec["volume"] = ((None, None, None), np.uint8)
+    for key, (shape, kind) in spec.items():
+        if key not in example:
+            raise ValueError(f"example: missing key {key!r}; has {sorted(example)}")
+        value = np.asarray(example[key])
+        ok_shape = value.ndim == len(shape) and all(
+            want is None or want == got for want, got in zip(shape, value.shape, strict=True)
+        )
+        if not ok_shape or not np.issubdtype(value.dtype, kind):
+            raise ValueError(
+                f"example[{key!r}]: expected shape {shape} of {kind.__name__}, "
+                f"got {value.shape} {value.dtype}"
+            )
+    if "sequence" not in example:
+        raise ValueError(f"example: missing key 'sequence'; has {sorted(example)}")
+    if np.asarray(example["joints"]).shape != np.asarray(example["bone_offsets"]).shape:
+        raise ValueError(
+            "example: 'joints' and 'bone_offsets' must have one row per joint, got "
+            f"{np.asarray(example['joints']).shape} and {np.asarray(example['bone_offsets']).shape}"
+        )
+
+
+def _as_str(value: Any) -> str:
+    """tfds returns text features as bytes; in-memory sources may give str."""
+    value = value.item() if isinstance(value, np.ndarray) else value
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def open_source(name: str, split: str, data_dir: str) -> Sequence[dict[str, Any]]:
+    """The tfds random-access data source of ``name`` (e.g. ``total_capture/pvh``) for ``split``."""
+    import tensorflow_datasets as tfds  # deferred: importing tfds costs seconds
+
+    return tfds.data_source(name, split=split, data_dir=data_dir, download=False)
+
+
+class SubsetSource:
+    """A random-access view of ``source`` restricted to ``rows`` (in that order)."""
+
+    def __init__(self, source: Sequence[Any], rows: np.ndarray):
+        self.source = source
+        self.rows = np.asarray(rows, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> Any:
+        return self.source[int(self.rows[i])]
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-frame records for grain (top-level classes: grain pickles them into worker processes).
+
+
+class VolumeRecord(grain.transforms.Map):
+    """Example → ``{"volume": (D,D,D) uint8, "targets": (J,3) f32 relative to the centre}``."""
+
+    def map(self, example: dict[str, Any]) -> dict[str, np.ndarray]:
+        centre = np.asarray(example["volume_centre"], np.float32)
+        return {
+            "volume": np.asarray(example["volume"], np.uint8),
+            "targets": np.asarray(example["joints"], np.float32) - centre,
+        }
+
+
+class FrameRecord(grain.transforms.Map):
+    """Example → its index, ground truth, centre and IMU readings (everything but the volume)."""
+
+    def map(self, example: dict[str, Any]) -> dict[str, np.ndarray]:
+        check_example(example, with_volume=False)
+        record = {
+            "subject": np.int32(example["subject"]),
+            "sequence": np.asarray(_as_str(example["sequence"])),
+            "frame": np.int32(example["frame"]),
+            "num_frames": np.int32(example["num_frames"]),
+            "centre": np.asarray(example["volume_centre"], np.float32),
+        }
+        record["joints"] = np.asarray(example["joints"], np.float32)
+        for key in ("imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "bone_offsets"):
+            record[key] = np.asarray(example[key], np.float32)
+        return record
+
+
+def sequential_loader(
+    source: Sequence[Any],
+    operations: Sequence[grain.transforms.Map],
+    *,
+    batch_size: int,
+    worker_count: int = 0,
+) -> grain.DataLoader:
+    """One ordered pass over ``source`` in batches (the last one may be short)."""
+    sampler = grain.samplers.IndexSampler(len(source), shuffle=False, num_epochs=1)
+    return grain.DataLoader(
+        data_source=source,
+        sampler=sampler,
+        operations=[*operations, grain.transforms.Batch(batch_size, drop_remainder=False)],
+        worker_count=worker_count,
+    )
+
+
+def training_loader(
+    source: Sequence[Any],
+    operations: Sequence[grain.transforms.Map],
+    *,
+    batch_size: int,
+    seed: int,
+    worker_count: int = 0,
+) -> grain.DataLoader:
+    """Endless shuffled full batches of ``source``; each epoch is reshuffled from ``seed``.
+
+    The batch is this process's share: with several processes each reads its own shard.
+    Its iterator's state (``get_state``/``set_state``) is what a checkpoint stores to resume.
+    """
+    if len(source) < batch_size:
+        raise ValueError(
+            f"source: needs at least batch_size={batch_size} records, got {len(source)}")
+    sampler = grain.samplers.IndexSampler(
+        len(source),
+        shard_options=grain.sharding.ShardByJaxProcess(drop_remainder=True),
+        shuffle=True,
+        num_epochs=None,
+        seed=seed,
+    )
+    return grain.DataLoader(
+        data_source=source,
+        sampler=sampler,
+        operations=[*operations, grain.transforms.Batch(batch_size, drop_remainder=True)],
+        worker_count=worker_count,
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# The frame index and the per-frame cache.
+
+
+@dataclasses.dataclass(frozen=True)
+class FrameIndex:
+    """Where each row of a split lives: ``subject (N,)``, ``sequence (N,)`` str, ``frame (N,)``."""
+
+    subject: np.ndarray
+    sequence: np.ndarray
+    frame: np.ndarray
+
+    def __post_init__(self):
+        n = len(self.subject)
+        for name in ("sequence", "frame"):
+            if np.shape(getattr(self, name)) != (n,):
+                raise ValueError(
+                    f"FrameIndex.{name}: expected shape ({n},), got {np.shape(getattr(self, name))}"
+                )
+
+    def __len__(self) -> int:
+        return len(self.subject)
+
+
+def holdout_mask(index: FrameIndex, num_frames: np.ndarray, fraction: float) -> np.ndarray:
+    """Bool ``(N,)``: the last ``fraction`` of every sequence's frames, held out for validation.
+
+    Holding out the *end* of each sequence (not random frames) keeps neighbouring, nearly equal
+    frames on one side of the split; only the frames at the cut are close to training data.
+    """
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"fraction: expected a value in [0, 1), got {fraction}")
+    num_frames = np.asarray(num_frames)
+    if num_frames.shape != index.frame.shape:
+        raise ValueError(
+            f"num_frames: expected shape {index.frame.shape}, got {num_frames.shape}"
+        )
+    return index.frame >= np.ceil((1.0 - fraction) * num_frames)
+
+
+def window_rows(index: FrameIndex, look_back: int, segment: np.ndarray | None = None) -> np.ndarray:
+    """Rows ``(N, look_back)`` of each frame's look-back window, oldest first, ending at itself.
+
+    Windows stay inside one segment: the frames sharing subject, sequence and ``segment`` (e.g.
+    the held-out flag), ordered by frame number. Near a segment's start the window repeats the
+    segment's first frame. Frames missing from the split are skipped over, not invented.
+    """
+    if look_back < 1:
+        raise ValueError(f"look_back: expected >= 1, got {look_back}")
+    n = len(index)
+    segment = np.zeros(n, np.int64) if segment is None else np.asarray(segment, np.int64)
+    if segment.shape != (n,):
+        raise ValueError(f"segment: expected shape ({n},), got {segment.shape}")
+    _, sequence_id = np.unique(index.sequence, return_inverse=True)
+    order = np.lexsort((index.frame, sequence_id, index.subject, segment))
+    keys = np.stack([segment, index.subject, sequence_id], axis=1)[order]
+    starts_segment = np.ones(n, bool)
+    starts_segment[1:] = np.any(keys[1:] != keys[:-1], axis=1)
+    # Position in sorted order of each segment's first frame, carried forward.
+    first = np.maximum.accumulate(np.where(starts_segment, np.arange(n), 0))
+    offsets = np.arange(-(look_back - 1), 1)
+    positions = np.maximum(np.arange(n)[:, None] + offsets[None, :], first[:, None])
+    rows = np.empty((n, look_back), np.int64)
+    rows[order] = order[positions]
+    return rows
+
+
+def save_npy(path: str | os.PathLike, array: np.ndarray) -> None:
+    """Writes a .npy so that a killed run never leaves a half-written file under ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npy")
+    np.save(tmp, np.asarray(array))
+    os.replace(tmp, path)
+
+
+class NpyArray:
+    """One ``.npy`` file, memory-mapped on first use; pickles as its path (for grain workers)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self._array: np.ndarray | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"path": self.path, "_array": None}
+
+    @property
+    def array(self) -> np.ndarray:
+        if self._array is None:
+            self._array = np.load(self.path, mmap_mode="r")
+        return self._array
+
+    def __getitem__(self, rows: Any) -> np.ndarray:
+        return self.array[rows]
+
+    def __len__(self) -> int:
+        return len(self.array)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.array.shape
+
+
+class FrameArrays:
+    """A cache directory of per-frame arrays ``<name>.npy``, each with one row per frame."""
+
+    def __init__(self, directory: str | os.PathLike):
+        self.directory = Path(directory)
+
+    def has(self, name: str) -> bool:
+        return (self.directory / f"{name}.npy").exists()
+
+    def __getitem__(self, name: str) -> NpyArray:
+        if not self.has(name):
+            raise KeyError(f"{self.directory}: no cached array {name!r}")
+        return NpyArray(self.directory / f"{name}.npy")
+
+    def put(self, name: str, array: np.ndarray) -> None:
+        save_npy(self.directory / f"{name}.npy", array)
+
+    def index(self) -> FrameIndex:
+        return FrameIndex(self["subject"][:], self["sequence"][:].astype(str), self["frame"][:])
+
+    def __len__(self) -> int:
+        return len(self["frame"])
+
+
+_FRAME_FIELDS = (
+    "subject", "sequence", "frame", "num_frames", "centre", "joints",
+    "imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "bone_offsets",
+)
+
+
+def cache_frames(
+    source: Sequence[dict[str, Any]],
+    cache: FrameArrays,
+    *,
+    batch_size: int = 256,
+    worker_count: int = 0,
+) -> None:
+    """Stores one pass of ``source``'s per-frame fields (all but the volume) in ``cache``.
+
+    Skipped when the cache already holds them; the ``frame`` array is written last, so its
+    presence marks a complete pass.
+    """
+    if cache.has("frame"):
+        return
+    loader = sequential_loader(source, [FrameRecord()], batch_size=batch_size,
+                               worker_count=worker_count)
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in _FRAME_FIELDS}
+    for batch in loader:
+        for name in _FRAME_FIELDS:
+            parts[name].append(np.asarray(batch[name]))
+    if not parts["frame"]:
+        raise ValueError("source: the split is empty")
+    for name in sorted(_FRAME_FIELDS, key=lambda name: name == "frame"):
+        array = np.concatenate(parts[name])
+        cache.put(name, array.astype(str) if name == "sequence" else array)
+
+
+class WindowSource:
+    """Random access to look-back windows of per-frame estimates, relative to the frame's centre.
+
+    Record ``i``: ``inputs (look_back, S, J, 3)`` float32, the window's estimates of the ``S``
+    ``streams`` (world metres, one row per frame of ``frames``) expressed relative to the volume
+    centre of its last frame ``windows[i, -1]``, so the window keeps its motion; and
+    ``targets (J, 3)``, that frame's ground truth relative to the same centre.
+    """
+
+    def __init__(self, frames: FrameArrays, streams: Sequence[NpyArray], windows: np.ndarray):
+        windows = np.asarray(windows, np.int64)
+        if windows.ndim != 2:
+            raise ValueError(f"windows: expected shape (N, look_back), got {windows.shape}")
+        self.centre = frames["centre"]
+        self.joints = frames["joints"]
+        n = len(self.joints)
+        for i, stream in enumerate(streams):
+            if stream.shape != self.joints.shape:
+                raise ValueError(f"streams[{i}]: expected shape {self.joints.shape} "
+                                 f"(one row per frame), got {stream.shape}")
+        if windows.size and (windows.min() < 0 or windows.max() >= n):
+            raise ValueError(f"windows: rows must lie in [0, {n}), got [{windows.min()}, "
+                             f"{windows.max()}]")
+        self.streams = tuple(streams)
+        self.windows = windows
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        rows = self.windows[i]
+        centre = np.asarray(self.centre[rows[-1]], np.float32)
+        inputs = np.stack([np.asarray(s[rows]) for s in self.streams], axis=1)
+        return {
+            "inputs": (inputs - centre).astype(np.float32),
+            "targets": (np.asarray(self.joints[rows[-1]]) - centre).astype(np.float32),
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# Rotation augmentation (runs inside the jitted step, on device).
+
+
+def rotate_about_vertical(
+    volume_BxDxHxW: jax.Array, targets_BxJx3: jax.Array, theta_B: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Turns each volume and its targets together by ``theta`` radians about the vertical (+y).
+
+    The volume turns about its grid centre; targets are relative to that centre, so they turn by
+    the same rotation (``tcjax.rotations.vertical_rotation``) about the origin.
+    """
+    from tcjax.pvh import rotate_volume_about_vertical
+
+    if volume_BxDxHxW.ndim != 4:
+        raise ValueError(f"volume_BxDxHxW: expected shape (B, D, H, W), got {volume_BxDxHxW.shape}")
+    b = volume_BxDxHxW.shape[0]
+    if targets_BxJx3.ndim != 3 or targets_BxJx3.shape[0] != b or targets_BxJx3.shape[2] != 3:
+        raise ValueError(f"targets_BxJx3: expected shape ({b}, J, 3), got {targets_BxJx3.shape}")
+    if theta_B.shape != (b,):
+        raise ValueError(f"theta_B: expected shape ({b},), got {theta_B.shape}")
+    volume = jax.vmap(rotate_volume_about_vertical)(volume_BxDxHxW, theta_B)
+    R_Bx3x3 = rotations.vertical_rotation(theta_B)
+    return volume, jnp.einsum("bij,bkj->bki", R_Bx3x3, targets_BxJx3)
+
+
+# ---------------------------------------------------------------------------------------------
+# The IMU stream's per-frame estimate.
+
+
+def pad_rows(x: np.ndarray, rows: int) -> np.ndarray:
+    """Pads axis 0 to ``rows`` by repeating the last row, so one compiled shape serves all."""
+    return np.concatenate([x, np.repeat(x[-1:], rows - len(x), axis=0)]) if len(x) < rows else x
+
+
+def imu_estimates(frames: FrameArrays, skeleton=None, chunk: int = 1024) -> np.ndarray:
+    """World joints ``(N, J, 3)`` from each cached frame's IMU readings by the FK solve.
+
+    IMUs measure no position, so the root is placed at the frame's volume centre (found from the
+    PVH without ground truth); each frame uses its subject's rest offsets. Frames with a lost
+    sensor (NaN) give NaN in the joints below it, which :func:`finite_rows` leaves out of training.
+    """
+    from tcjax import imu
+    from tcjax.skeleton import TOTALCAPTURE_21
+
+    skeleton = TOTALCAPTURE_21 if skeleton is None else skeleton
+
+    def one(q_imu, q_bone, q_ref, root, offsets):
+        R_bone = imu.bone_orientations(q_imu[None], q_bone, q_ref)
+        return imu.imu_pose(R_bone, skeleton, root[None], offsets_Jx3=offsets).joints_TxJx3[0]
+
+    solve = jax.jit(jax.vmap(one))
+    n = len(frames)
+    out = []
+    for start in range(0, n, chunk):
+        rows = slice(start, min(start + chunk, n))
+        args = [pad_rows(np.asarray(frames[k][rows]), chunk) for k in
+                ("imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "centre", "bone_offsets")]
+        out.append(np.asarray(solve(*args), np.float32)[: rows.stop - rows.start])
+    return np.concatenate(out)
+
+
+def finite_rows(windows: np.ndarray, *arrays: NpyArray | np.ndarray) -> np.ndarray:
+    """Indices of the windows ``(N, T)`` whose frames are finite in every per-frame array."""
+    finite = np.ones(max(len(a) for a in arrays), bool)
+    for array in arrays:
+        values = np.asarray(array[:])
+        finite &= np.isfinite(values.reshape(len(values), -1)).all(axis=1)
+    return np.flatnonzero(finite[windows].all(axis=1))

@@ -1,0 +1,83 @@
+"""A small in-memory stand-in for the tfds data source: random but self-consistent examples.
+
+Every example has the keys of docs/conventions.md ("The dataset example"). The performer walks a
+straight line while turning; the skeleton holds its rest pose (all local rotations identity) under
+the turning root, so ground-truth positions, joint orientations and IMU readings (identity
+calibration: each IMU reads its bone's global orientation) agree, and the volume lights the voxels
+at the joints. Rows are shuffled, as tfds shuffles, so readers cannot rely on order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tcjax import rotations
+from tcjax.skeleton import IMU_SITES, REST_ROOT_ROTATION, TOTALCAPTURE_21, imu_joint_indices
+
+VOLUME_SIZE = 30
+EXTENT = 2.4  # metres, the cube's edge
+
+
+def rest_positions(skeleton=TOTALCAPTURE_21) -> np.ndarray:
+    """(J, 3) joint positions relative to the root, in the root's local frame, at rest."""
+    positions = np.zeros((skeleton.num_joints, 3))
+    for j, parent in enumerate(skeleton.parents):
+        if parent >= 0:
+            positions[j] = positions[parent] + skeleton.offsets[j]
+    return positions
+
+
+def splat(points_Jx3: np.ndarray, centre: np.ndarray, size: int = VOLUME_SIZE,
+          extent: float = EXTENT) -> np.ndarray:
+    """A (size,)*3 uint8 volume lighting the voxel nearest each point (world metres)."""
+    voxel = extent / size
+    idx = np.rint((points_Jx3 - centre) / voxel + (size - 1) / 2).astype(int)
+    idx = idx[np.all((idx >= 0) & (idx < size), axis=1)]
+    volume = np.zeros((size, size, size), np.uint8)
+    volume[idx[:, 0], idx[:, 1], idx[:, 2]] = 255
+    return volume
+
+
+class FakeCapture:
+    """Random-access source: ``len()`` and ``[i]`` → one example dict, like tfds.data_source."""
+
+    def __init__(self, subjects=(1, 2), sequences=("walking1", "acting1"), num_frames=12,
+                 seed=0):
+        rng = np.random.default_rng(seed)
+        keys = [(s, q, f) for s in subjects for q in sequences for f in range(num_frames)]
+        self.keys = [keys[i] for i in rng.permutation(len(keys))]
+        self.num_frames = num_frames
+        self.start = {(s, q): rng.uniform(-1, 1, 3) * [1, 0, 1] + [0, 0.9, 0]
+                      for s in subjects for q in sequences}
+        self.turn = {k: rng.uniform(-0.2, 0.2) for k in self.start}
+        self.rest = rest_positions()
+        self.imu_joints = np.array(imu_joint_indices(TOTALCAPTURE_21))
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, i: int) -> dict:
+        subject, sequence, frame = self.keys[int(i)]
+        heading = self.turn[subject, sequence] * frame
+        R_root = np.asarray(rotations.vertical_rotation(heading)) @ REST_ROOT_ROTATION
+        root = self.start[subject, sequence] + np.array([0.03, 0.0, 0.02]) * frame
+        joints = root + self.rest @ R_root.T
+        q_root = np.asarray(rotations.matrix_to_quat_wxyz(R_root), np.float32)
+        identity = np.tile(np.float32([1, 0, 0, 0]), (len(IMU_SITES), 1))
+        return {
+            "subject": np.int32(subject),
+            "sequence": sequence.encode(),  # tfds gives text as bytes
+            "frame": np.int32(frame),
+            "num_frames": np.int32(self.num_frames),
+            "volume": splat(joints, root),
+            "volume_centre": root.astype(np.float32),
+            "volume_extent": np.float32(EXTENT),
+            "imu_quat_wxyz": np.tile(q_root, (len(IMU_SITES), 1)),
+            "imu_acc": np.zeros((len(IMU_SITES), 3), np.float32),
+            "imu_bone_wxyz": identity,
+            "imu_ref_wxyz": identity,
+            "joints": joints.astype(np.float32),
+            "joint_quat_wxyz": np.tile(q_root, (TOTALCAPTURE_21.num_joints, 1)),
+            "bone_offsets": TOTALCAPTURE_21.offsets.astype(np.float32),
+            "cameras": np.zeros((8, 13), np.float32),
+        }

@@ -1,0 +1,166 @@
+"""tcjax.input: the frame cache, look-back windows, hold-out, records and rotation augmentation."""
+
+from __future__ import annotations
+
+import pickle
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tcjax import input as tcinput
+from tcjax import rotations
+from tests.fake_capture import EXTENT, VOLUME_SIZE, FakeCapture
+
+
+@pytest.fixture(scope="module")
+def cached(tmp_path_factory) -> tuple[FakeCapture, tcinput.FrameArrays]:
+    source = FakeCapture(subjects=(1, 2), sequences=("walking1", "acting1"), num_frames=9)
+    frames = tcinput.FrameArrays(tmp_path_factory.mktemp("cache"))
+    tcinput.cache_frames(source, frames, batch_size=5)
+    return source, frames
+
+
+def test_cache_holds_every_frame_in_source_order(cached):
+    source, frames = cached
+    index = frames.index()
+    assert len(frames) == len(source) == 36
+    for i in (0, 7, 35):
+        subject, sequence, frame = source.keys[i]
+        assert (index.subject[i], index.sequence[i], index.frame[i]) == (subject, sequence, frame)
+        np.testing.assert_array_equal(frames["joints"][i], source[i]["joints"])
+        np.testing.assert_array_equal(frames["centre"][i], source[i]["volume_centre"])
+
+
+def test_cache_is_not_redone(cached):
+    source, frames = cached
+    before = (frames.directory / "frame.npy").stat().st_mtime_ns
+    tcinput.cache_frames(source, frames)
+    assert (frames.directory / "frame.npy").stat().st_mtime_ns == before
+
+
+def test_frame_arrays_pickle_as_paths(cached):
+    _, frames = cached
+    joints = frames["joints"]
+    joints[0]  # opens the memory map
+    blob = pickle.dumps(joints)
+    assert len(blob) < 500
+    np.testing.assert_array_equal(pickle.loads(blob)[:], joints[:])
+
+
+def test_windows_never_cross_sequences_and_end_at_their_frame(cached):
+    _, frames = cached
+    index = frames.index()
+    rows = tcinput.window_rows(index, look_back=5)
+    assert rows.shape == (36, 5)
+    np.testing.assert_array_equal(rows[:, -1], np.arange(36))
+    for i in range(36):
+        w = rows[i]
+        assert np.all(index.subject[w] == index.subject[i])
+        assert np.all(index.sequence[w] == index.sequence[i])
+        # Oldest first, consecutive frames, the sequence's first frame repeated near its start.
+        expected = np.maximum(index.frame[i] - np.arange(4, -1, -1), 0)
+        np.testing.assert_array_equal(index.frame[w], expected)
+
+
+def test_windows_respect_segments(cached):
+    _, frames = cached
+    index = frames.index()
+    held_out = tcinput.holdout_mask(index, frames["num_frames"][:], 0.25)
+    rows = tcinput.window_rows(index, look_back=5, segment=held_out)
+    assert np.all(held_out[rows] == held_out[:, None])
+    first_held = index.frame[held_out].min()
+    assert np.all(index.frame[rows[held_out]] >= first_held)
+
+
+def test_holdout_takes_the_end_of_every_sequence(cached):
+    _, frames = cached
+    index = frames.index()
+    held_out = tcinput.holdout_mask(index, frames["num_frames"][:], 0.25)
+    # 9 frames per sequence: frames 7 and 8 (>= ceil(0.75 * 9) = 7) of each of the 4 sequences.
+    assert held_out.sum() == 8
+    assert set(index.frame[held_out]) == {7, 8}
+    with pytest.raises(ValueError, match="fraction"):
+        tcinput.holdout_mask(index, frames["num_frames"][:], 1.0)
+
+
+def test_window_source_is_relative_to_the_last_frame_centre(cached, tmp_path):
+    _, frames = cached
+    index = frames.index()
+    stream = np.random.default_rng(0).normal(size=frames["joints"].shape).astype(np.float32)
+    tcinput.save_npy(tmp_path / "stream.npy", stream)
+    rows = tcinput.window_rows(index, look_back=3)
+    source = tcinput.WindowSource(frames, [tcinput.NpyArray(tmp_path / "stream.npy")], rows)
+    record = source[11]
+    centre = frames["centre"][11]
+    assert record["inputs"].shape == (3, 1, 21, 3)
+    np.testing.assert_allclose(record["inputs"][:, 0] + centre, stream[rows[11]], atol=1e-6)
+    np.testing.assert_allclose(record["targets"] + centre, frames["joints"][11], atol=1e-6)
+    tcinput.save_npy(tmp_path / "short.npy", stream[:3])
+    with pytest.raises(ValueError, match=r"streams\[0\]"):
+        tcinput.WindowSource(frames, [tcinput.NpyArray(tmp_path / "short.npy")], rows)
+
+
+def test_check_example_names_the_bad_key():
+    example = FakeCapture(num_frames=2)[0]
+    tcinput.check_example(example)
+    bad = dict(example, imu_quat_wxyz=np.zeros((12, 4), np.float32))
+    with pytest.raises(ValueError, match=r"imu_quat_wxyz.*\(13, 4\).*\(12, 4\)"):
+        tcinput.check_example(bad)
+    with pytest.raises(ValueError, match="missing key 'joints'"):
+        tcinput.check_example({k: v for k, v in example.items() if k != "joints"})
+
+
+def test_volume_record_targets_are_relative_to_the_centre():
+    example = FakeCapture(num_frames=2)[1]
+    record = tcinput.VolumeRecord().map(example)
+    np.testing.assert_allclose(record["targets"] + example["volume_centre"], example["joints"],
+                               atol=1e-6)
+    assert record["volume"].dtype == np.uint8
+
+
+def test_imu_stream_reproduces_a_rest_pose_under_a_turning_root(cached):
+    # The fake capture's performer holds the rest pose with its root at the volume centre and
+    # identity IMU calibration, so the FK solve must give back the ground truth exactly.
+    _, frames = cached
+    np.testing.assert_allclose(tcinput.imu_estimates(frames, chunk=16), frames["joints"][:],
+                               atol=1e-5)
+
+
+def _blob(centre_3: np.ndarray, size: int = VOLUME_SIZE, extent: float = EXTENT) -> np.ndarray:
+    """A Gaussian blob (σ = 1 voxel) at ``centre_3`` metres from the grid centre."""
+    voxel = extent / size
+    axis = (np.arange(size) - (size - 1) / 2) * voxel
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1)
+    return np.exp(-np.sum((grid - centre_3) ** 2, axis=-1) / (2 * voxel**2)).astype(np.float32)
+
+
+def _centroid(volume: np.ndarray, size: int = VOLUME_SIZE, extent: float = EXTENT) -> np.ndarray:
+    axis = (np.arange(size) - (size - 1) / 2) * (extent / size)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1)
+    return np.einsum("ijkc,ijk->c", grid, volume) / volume.sum()
+
+
+def test_rotation_turns_volume_and_targets_together():
+    targets_Bx1x3 = np.array([[[0.4, 0.2, 0.1]], [[-0.3, -0.5, 0.35]], [[0.0, 0.3, -0.45]]],
+                             np.float32)
+    volume = np.stack([_blob(t[0]) for t in targets_Bx1x3])
+    theta = np.array([1.0, 2.5, -2.0], np.float32)
+    rotated_volume, rotated_targets = tcinput.rotate_about_vertical(
+        jnp.asarray(volume), jnp.asarray(targets_Bx1x3), jnp.asarray(theta))
+    voxel = EXTENT / VOLUME_SIZE
+    for b in range(3):
+        np.testing.assert_allclose(_centroid(np.asarray(rotated_volume[b])),
+                                   rotated_targets[b, 0], atol=0.1 * voxel)
+        # The vertical coordinate is kept, the horizontal ones turn.
+        assert abs(rotated_targets[b, 0, 1] - targets_Bx1x3[b, 0, 1]) < 1e-6
+        assert np.linalg.norm(rotated_targets[b, 0] - targets_Bx1x3[b, 0]) > 0.2
+    np.testing.assert_allclose(rotated_targets[0, 0],
+                               np.asarray(rotations.vertical_rotation(1.0)) @ targets_Bx1x3[0, 0],
+                               atol=1e-6)
+
+
+def test_rotation_checks_shapes():
+    with pytest.raises(ValueError, match="theta_B"):
+        tcinput.rotate_about_vertical(jnp.zeros((2, 4, 4, 4)), jnp.zeros((2, 3, 3)),
+                                      jnp.zeros((3,)))
