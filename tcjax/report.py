@@ -1,0 +1,626 @@
+"""What a researcher reads after a run: the paper's Table 3 and a few pictures.
+
+Tables. ``paper_table`` scores every stream in the layout of Trumble et al. (BMVC 2017) Table 3:
+MPJPE in mm (``tcjax.metrics``) on the test sequences walking2 (W2), freestyle3 (FS3) and
+acting3 (A3), split into seen subjects (S1–S3 by default) and unseen ones (all others), and a
+``mean`` column: the frame-weighted mean over all test frames of the table (every frame counts
+once, so a long sequence weighs more than a short one — the paper's "mean" over the test set).
+A column with no frames is NaN; ``format_table`` shows it as ``–`` and ``metrics.json`` as
+``null``. ``write_tables`` writes ``table.md``, ``table.csv`` and ``metrics.json``, each atomically
+(a killed run never leaves half a file).
+
+Pictures. Each ``plot_*`` / ``draw_*`` function takes arrays and an output path, writes a PNG and
+returns the path. Figures use matplotlib's object API with the Agg canvas (no pyplot, no
+``matplotlib.use``: nothing global changes); frames use OpenCV and are written pixel for pixel, so
+a joint lands exactly where ``tcjax.cameras.project`` puts it. Colours are fixed per stream
+(``STREAM_COLOURS``), so one stream looks the same in every picture.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+
+import cv2
+import jax
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from tcjax import metrics
+from tcjax.cameras import Camera, num_cameras, project, scale_image
+from tcjax.skeleton import TOTALCAPTURE_21, validate_parents
+
+PathLike = str | os.PathLike
+
+STREAMS: tuple[str, ...] = ("pvh", "pvh_tsp", "imu", "imu_tsp", "average", "fused")
+"""The six estimates of the paper, in Table 3's row order (keys of ``metrics.json``)."""
+
+STREAM_NAMES: Mapping[str, str] = {
+    "pvh": "PVH",
+    "pvh_tsp": "PVH-TSP",
+    "imu": "IMU",
+    "imu_tsp": "IMU-TSP",
+    "average": "Average",
+    "fused": "Fused",
+}
+"""Display name of each stream, as the paper writes it."""
+
+TEST_SEQUENCES: Mapping[str, str] = {"walking2": "W2", "freestyle3": "FS3", "acting3": "A3"}
+"""Test sequence (lower case, as in the dataset) → its column abbreviation."""
+
+COLUMNS: tuple[str, ...] = (
+    *(f"seen/{a}" for a in TEST_SEQUENCES.values()),
+    *(f"unseen/{a}" for a in TEST_SEQUENCES.values()),
+    "mean",
+)
+"""Table 3's columns: seen W2, FS3, A3; unseen W2, FS3, A3; mean."""
+
+# matplotlib's tab10, one colour per stream in STREAMS order (RGB hex).
+STREAM_COLOURS: Mapping[str, str] = dict(
+    zip(STREAMS, ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"), strict=True)
+)
+
+TRUTH_BGR = (0, 200, 0)
+"""Colour of ground-truth skeletons drawn on frames (BGR, green)."""
+ESTIMATE_BGR = (0, 0, 255)
+"""Colour of estimated skeletons drawn on frames (BGR, red)."""
+TRUTH_COLOUR = "#00c800"  # the same green for matplotlib
+ESTIMATE_COLOUR = "#ff0000"
+
+Table = dict[str, dict[str, float]]
+
+
+# --- checks at the edge --------------------------------------------------------------------------
+
+
+def _check_joints(x: np.ndarray, name: str, shape: tuple[int | None, ...] | None = None):
+    """``x`` as float64 of shape ``(_, J, 3)`` (or ``shape``, None = any size); ValueError else."""
+    a = np.asarray(x)
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"{name}: expected a real array, got dtype {a.dtype}")
+    want = shape if shape is not None else (None, None, 3)
+    ok = a.ndim == len(want) and all(
+        w is None or w == s for w, s in zip(want, a.shape, strict=True)
+    )
+    if not ok:
+        spelled = "(" + ", ".join("_" if w is None else str(w) for w in want) + ")"
+        raise ValueError(f"{name}: expected shape {spelled}, got {a.shape}")
+    return a.astype(np.float64)
+
+
+def _check_predictions(
+    predictions: Mapping[str, np.ndarray], truth_TxJx3: np.ndarray
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Predictions in ``STREAMS`` order, each of truth's shape ``(T, J, 3)``; ValueError else."""
+    truth = _check_joints(truth_TxJx3, "truth_TxJx3")
+    unknown = [s for s in predictions if s not in STREAMS]
+    if unknown:
+        raise ValueError(f"predictions: unknown streams {unknown}; expected some of {STREAMS}")
+    if not predictions:
+        raise ValueError(f"predictions: expected at least one of {STREAMS}, got none")
+    checked = {
+        s: _check_joints(predictions[s], f"predictions[{s!r}]", truth.shape)
+        for s in STREAMS
+        if s in predictions
+    }
+    return checked, truth
+
+
+def _check_table(table: Mapping[str, Mapping[str, float]]) -> Table:
+    """``table`` with rows in ``STREAMS`` order and exactly ``COLUMNS`` each; ValueError else."""
+    unknown = [s for s in table if s not in STREAMS]
+    if unknown:
+        raise ValueError(f"table: unknown streams {unknown}; expected some of {STREAMS}")
+    out: Table = {}
+    for s in STREAMS:
+        if s not in table:
+            continue
+        if tuple(table[s]) != COLUMNS:
+            raise ValueError(f"table[{s!r}]: expected columns {COLUMNS}, got {tuple(table[s])}")
+        out[s] = {c: float(table[s][c]) for c in COLUMNS}
+    return out
+
+
+# --- the table -----------------------------------------------------------------------------------
+
+
+def column_labels(
+    subjects_T: np.ndarray, sequences_T: Sequence[str], seen_subjects: Sequence[int] = (1, 2, 3)
+) -> np.ndarray:
+    """``(T,)`` column of each frame, e.g. ``'unseen/FS3'``, from its subject and sequence.
+
+    ``subjects_T``: integer subject numbers; ``sequences_T``: lower-case test sequence names.
+    A subject is seen when it is in ``seen_subjects``, unseen otherwise. A sequence outside
+    ``TEST_SEQUENCES`` is a ValueError naming it (the table has no place for it; filter first).
+    """
+    subjects = np.asarray(subjects_T)
+    sequences = np.asarray(sequences_T, dtype=object)
+    if subjects.ndim != 1 or not np.issubdtype(subjects.dtype, np.integer):
+        raise ValueError(
+            f"subjects_T: expected shape (T,) integers, got {subjects.shape} {subjects.dtype}"
+        )
+    if sequences.shape != subjects.shape:
+        raise ValueError(f"sequences_T: expected shape {subjects.shape}, got {sequences.shape}")
+    others = sorted({str(s) for s in sequences.tolist()} - set(TEST_SEQUENCES))
+    if others:
+        raise ValueError(
+            f"sequences_T: {others} are not test sequences of the table; "
+            f"expected only {list(TEST_SEQUENCES)}"
+        )
+    seen = np.isin(subjects, np.asarray(seen_subjects, dtype=np.int64))
+    abbrev = np.array([TEST_SEQUENCES[s] for s in sequences.tolist()], dtype=object)
+    return np.where(seen, "seen/", "unseen/").astype(object) + abbrev
+
+
+def paper_table(
+    predictions: Mapping[str, np.ndarray],
+    truth_TxJx3: np.ndarray,
+    subjects_T: np.ndarray,
+    sequences_T: Sequence[str],
+    seen_subjects: Sequence[int] = (1, 2, 3),
+    joint_indices: Sequence[int] | None = None,
+) -> Table:
+    """``{stream: {column: MPJPE mm}}`` in Table 3's layout (``COLUMNS``), rows in ``STREAMS``.
+
+    Args:
+      predictions: ``{stream: joints (T, J, 3) metres}`` for some of ``STREAMS``.
+      truth_TxJx3: ground-truth joints, metres.
+      subjects_T: ``(T,)`` integer subject of each frame; sequences_T: its sequence ('walking2').
+      seen_subjects: the subjects the models trained on (the paper's S1–S3).
+      joint_indices: score only these joints (e.g. ``TOTALCAPTURE_21.indices(EVAL_16)``).
+
+    A cell is ``metrics.mpjpe`` over its frames (via ``metrics.per_group_mpjpe``); ``mean`` is the
+    MPJPE over all T frames; a cell without frames is NaN. NaN in a prediction propagates to the
+    cells of its frames (drop invalid frames before, if that is not wanted).
+    """
+    preds, truth = _check_predictions(predictions, truth_TxJx3)
+    labels = column_labels(subjects_T, sequences_T, seen_subjects)
+    if labels.shape != truth.shape[:1]:
+        raise ValueError(
+            f"subjects_T: expected {truth.shape[:1]} (one per frame of truth_TxJx3), "
+            f"got {labels.shape}"
+        )
+    if joint_indices is not None:
+        truth = metrics.select_joints(truth, joint_indices)
+    table: Table = {}
+    for stream, pred in preds.items():
+        if joint_indices is not None:
+            pred = metrics.select_joints(pred, joint_indices)
+        cells = metrics.per_group_mpjpe(pred, truth, labels.tolist()) if len(truth) else {}
+        mean = metrics.mpjpe(pred, truth) if len(truth) else math.nan
+        table[stream] = {c: cells.get(c, math.nan) for c in COLUMNS[:-1]} | {"mean": mean}
+    return table
+
+
+def _cell(mm: float) -> str:
+    return "–" if math.isnan(mm) else f"{mm:.1f}"
+
+
+def format_table(table: Mapping[str, Mapping[str, float]]) -> str:
+    """Markdown of a ``paper_table``: one row per stream (display names), ``COLUMNS`` in mm with
+    one decimal, ``–`` where a column has no frames. Ends with a newline."""
+    table = _check_table(table)
+    lines = [
+        "| MPJPE (mm) | " + " | ".join(COLUMNS) + " |",
+        "| --- |" + " ---: |" * len(COLUMNS),
+    ]
+    for stream, row in table.items():
+        cells = " | ".join(_cell(row[c]) for c in COLUMNS)
+        lines.append(f"| {STREAM_NAMES[stream]} | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def table_to_json(table: Mapping[str, Mapping[str, float]]) -> dict[str, dict[str, float | None]]:
+    """The ``metrics.json`` object: ``{stream: {column: mm}}`` with NaN → None (JSON null)."""
+    return {
+        s: {c: None if math.isnan(v) else v for c, v in row.items()}
+        for s, row in _check_table(table).items()
+    }
+
+
+def _table_csv(table: Table) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["stream", *COLUMNS])
+    for stream, row in table.items():
+        # repr-exact floats for machines; an empty cell where there were no frames.
+        writer.writerow([stream, *("" if math.isnan(row[c]) else repr(row[c]) for c in COLUMNS)])
+    return buf.getvalue()
+
+
+@contextlib.contextmanager
+def _atomic_destination(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path``, renamed onto it when the block succeeds."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide results from other readers
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _write_bytes(path: PathLike, data: bytes) -> Path:
+    path = Path(path)
+    with _atomic_destination(path) as tmp:
+        tmp.write_bytes(data)
+    return path
+
+
+def write_tables(table: Mapping[str, Mapping[str, float]], out_dir: PathLike) -> dict[str, Path]:
+    """Writes ``table.md``, ``table.csv`` and ``metrics.json`` into ``out_dir`` (made if needed).
+
+    Returns ``{file name: path}``. ``metrics.json`` is ``table_to_json(table)``; the CSV has a
+    ``stream`` column (the ``STREAMS`` key) and ``COLUMNS`` in mm, empty where NaN.
+    """
+    checked = _check_table(table)
+    out = Path(out_dir)
+    contents = {
+        "table.md": format_table(checked),
+        "table.csv": _table_csv(checked),
+        "metrics.json": json.dumps(table_to_json(checked), indent=2, allow_nan=False) + "\n",
+    }
+    return {name: _write_bytes(out / name, text.encode("utf-8")) for name, text in contents.items()}
+
+
+# --- figures -------------------------------------------------------------------------------------
+
+
+def _new_figure(width_in: float, height_in: float) -> Figure:
+    fig = Figure(figsize=(width_in, height_in), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)  # attaches itself as fig.canvas
+    return fig
+
+
+def save_figure(fig: Figure, path: PathLike) -> Path:
+    """Writes ``fig`` as a PNG at ``path`` atomically; returns the path."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return _write_bytes(path, buf.getvalue())
+
+
+def _legend_above(fig: Figure, ax: Axes, title: str, entries: int) -> None:
+    # Above the axes, the legend never hides a bar or a line.
+    fig.suptitle(title)
+    ax.legend(
+        ncols=entries, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False
+    )
+
+
+def _joint_names(names: Sequence[str] | None, num_joints: int) -> tuple[str, ...]:
+    if names is None:
+        if num_joints != TOTALCAPTURE_21.num_joints:
+            raise ValueError(
+                f"joint_names: required for {num_joints} joints (the default names are the "
+                f"{TOTALCAPTURE_21.num_joints} TotalCapture joints)"
+            )
+        return TOTALCAPTURE_21.names
+    if len(names) != num_joints:
+        raise ValueError(f"joint_names: expected {num_joints} names, got {len(names)}")
+    return tuple(names)
+
+
+def plot_per_joint_errors(
+    predictions: Mapping[str, np.ndarray],
+    truth_TxJx3: np.ndarray,
+    path: PathLike,
+    joint_names: Sequence[str] | None = None,
+    title: str = "Per-joint error",
+) -> Path:
+    """Grouped bars of each stream's per-joint MPJPE (mm) over all T frames; joint names on x.
+
+    ``predictions``: ``{stream: (T, J, 3) metres}``; ``joint_names``: J names (default: the 21
+    TotalCapture joints when J = 21).
+    """
+    preds, truth = _check_predictions(predictions, truth_TxJx3)
+    names = _joint_names(joint_names, truth.shape[1])
+    fig = _new_figure(max(6.0, 0.09 * len(names) * len(preds) + 2.0), 4.5)
+    ax = fig.add_subplot()
+    width = 0.8 / len(preds)
+    x = np.arange(len(names))
+    for i, (stream, pred) in enumerate(preds.items()):
+        errors = metrics.per_joint_mpjpe(pred, truth, names)
+        ax.bar(
+            x + (i - (len(preds) - 1) / 2) * width,
+            [errors[n] for n in names],
+            width,
+            label=STREAM_NAMES[stream],
+            color=STREAM_COLOURS[stream],
+        )
+    ax.set_xticks(x, names, rotation=60, ha="right", fontsize=8)
+    ax.set_xlim(-0.6, len(names) - 0.4)
+    ax.set_ylabel("MPJPE (mm)")
+    ax.grid(axis="y", alpha=0.3)
+    _legend_above(fig, ax, title, len(preds))
+    return save_figure(fig, path)
+
+
+def plot_error_over_time(
+    predictions: Mapping[str, np.ndarray],
+    truth_TxJx3: np.ndarray,
+    path: PathLike,
+    frames_T: np.ndarray | None = None,
+    title: str = "Error over time",
+) -> Path:
+    """One line per stream: mean joint error (mm) of each frame of ONE sequence against its frame.
+
+    ``predictions``: ``{stream: (T, J, 3) metres}`` for the T frames of the sequence;
+    ``frames_T``: their frame numbers (default ``0..T-1``); lines follow ascending frame number.
+    Name the sequence in ``title`` (e.g. ``'S4 walking2'``).
+    """
+    preds, truth = _check_predictions(predictions, truth_TxJx3)
+    num_frames = truth.shape[0]
+    frames = np.arange(num_frames) if frames_T is None else np.asarray(frames_T)
+    if frames.shape != (num_frames,):
+        raise ValueError(f"frames_T: expected shape ({num_frames},), got {frames.shape}")
+    order = np.argsort(frames, kind="stable")
+    fig = _new_figure(8.0, 3.5)
+    ax = fig.add_subplot()
+    for stream, pred in preds.items():
+        per_frame = metrics.joint_errors_mm(pred, truth).mean(axis=-1)
+        ax.plot(
+            frames[order],
+            per_frame[order],
+            label=STREAM_NAMES[stream],
+            color=STREAM_COLOURS[stream],
+            linewidth=1.2,
+        )
+    ax.set_xlabel("frame")
+    ax.set_ylabel("mean joint error (mm)")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3)
+    _legend_above(fig, ax, title, len(preds))
+    return save_figure(fig, path)
+
+
+# --- skeletons on camera frames ------------------------------------------------------------------
+
+_SUBPIXEL_BITS = 4  # cv2 drawing with fixed-point coordinates: joints placed to 1/16 pixel
+
+
+def _camera_at(cameras: Camera, c: int) -> Camera:
+    return jax.tree_util.tree_map(lambda leaf: leaf[c], cameras)
+
+
+def draw_skeleton(
+    image_HxWx3: np.ndarray,
+    camera: Camera,
+    joints_Jx3: np.ndarray,
+    parents: Sequence[int],
+    colour_bgr: tuple[int, int, int],
+    thickness: int = 2,
+) -> np.ndarray:
+    """A copy of ``image_HxWx3`` (uint8 BGR, the camera's size) with the skeleton drawn on it.
+
+    Joints (world metres) go through ``cameras.project``; a filled dot marks each joint and a line
+    joins it to its parent. Joints behind the camera or not finite are left out, with their bones.
+    """
+    image = np.asarray(image_HxWx3)
+    if image.dtype != np.uint8 or image.shape != (camera.height, camera.width, 3):
+        raise ValueError(
+            f"image_HxWx3: expected uint8 of shape ({camera.height}, {camera.width}, 3), "
+            f"got {image.dtype} {image.shape}"
+        )
+    joints = _check_joints(joints_Jx3, "joints_Jx3", (None, 3))
+    parents = validate_parents(parents, joints.shape[0])
+    uv, depth = (np.asarray(a, dtype=np.float64) for a in project(camera, joints))
+    # Far outside the image a line's end is clipped by OpenCV anyway; the bound keeps the
+    # fixed-point coordinates inside int32.
+    limit = 4.0 * max(camera.width, camera.height)
+    ok = (depth > 0) & np.all(np.isfinite(uv), axis=1) & np.all(np.abs(uv) < limit, axis=1)
+    fixed = np.round(np.where(ok[:, None], uv, 0.0) * (1 << _SUBPIXEL_BITS))
+    pts = fixed.astype(np.int64).tolist()  # OpenCV wants Python ints
+    out = image.copy()
+    for j, p in enumerate(parents):
+        if p >= 0 and ok[j] and ok[p]:
+            cv2.line(
+                out,
+                tuple(pts[p]),
+                tuple(pts[j]),
+                colour_bgr,
+                thickness,
+                cv2.LINE_AA,
+                _SUBPIXEL_BITS,
+            )
+    radius = (thickness + 1) << _SUBPIXEL_BITS
+    for j in np.flatnonzero(ok):
+        cv2.circle(out, tuple(pts[j]), radius, colour_bgr, -1, cv2.LINE_AA, _SUBPIXEL_BITS)
+    return out
+
+
+def _as_bgr_frames(images: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(images)
+    if a.dtype != np.uint8 or a.ndim not in (4, 5) or (a.ndim == 5 and a.shape[-1] != 3):
+        raise ValueError(
+            f"{name}: expected uint8 (F, C, H, W, 3) BGR or (F, C, H, W) grey, "
+            f"got {a.dtype} {a.shape}"
+        )
+    return a if a.ndim == 5 else np.repeat(a[..., None], 3, axis=-1)
+
+
+def draw_skeletons_on_frames(
+    images_FxCxHxWx3: np.ndarray,
+    cameras: Camera,
+    truth_FxJx3: np.ndarray,
+    estimate_FxJx3: np.ndarray,
+    path: PathLike,
+    parents: Sequence[int] = TOTALCAPTURE_21.parents,
+    labels_F: Sequence[str] | None = None,
+    tile_width: int = 480,
+) -> Path:
+    """A grid PNG, rows = F frames, columns = C cameras: ground truth (``TRUTH_BGR``) and the
+    estimate (``ESTIMATE_BGR``, drawn on top) over each camera's frame; a colour key top right.
+
+    ``images_FxCxHxWx3``: uint8 BGR frames (or ``(F, C, H, W)`` grey) of the size the stacked
+    ``cameras`` (C of them) were calibrated for; joints in world metres. Each tile is resized to at
+    most ``tile_width`` pixels wide BEFORE drawing (with ``cameras.scale_image``), so lines stay
+    sharp; tile (f, c) then starts at pixel row ``f·h``, column ``c·w`` of the PNG. ``labels_F``
+    (e.g. ``'S4 walking2 #120'``) are written in each row's first tile.
+    """
+    images = _as_bgr_frames(images_FxCxHxWx3, "images_FxCxHxWx3")
+    num_frames, num_cams = images.shape[:2]
+    if num_cameras(cameras) != num_cams:
+        raise ValueError(
+            f"cameras: expected {num_cams} stacked cameras, got {num_cameras(cameras)}"
+        )
+    if images.shape[2:4] != (cameras.height, cameras.width):
+        raise ValueError(
+            f"images_FxCxHxWx3: expected frames of {cameras.height}x{cameras.width} "
+            f"(the cameras'), "
+            f"got {images.shape[2]}x{images.shape[3]}"
+        )
+    truth = _check_joints(truth_FxJx3, "truth_FxJx3", (num_frames, None, 3))
+    estimate = _check_joints(estimate_FxJx3, "estimate_FxJx3", truth.shape)
+    if labels_F is not None and len(labels_F) != num_frames:
+        raise ValueError(f"labels_F: expected {num_frames} labels, got {len(labels_F)}")
+    scale = min(1.0, tile_width / cameras.width)
+    scaled = scale_image(cameras, scale)
+    size = (scaled.width, scaled.height)
+    rows = []
+    for f in range(num_frames):
+        tiles = []
+        for c in range(num_cams):
+            cam = _camera_at(scaled, c)
+            tile = cv2.resize(images[f, c], size, interpolation=cv2.INTER_AREA)
+            # Truth a little thicker, so it still shows where the estimate lies on it.
+            tile = draw_skeleton(tile, cam, truth[f], parents, TRUTH_BGR, thickness=3)
+            tile = draw_skeleton(tile, cam, estimate[f], parents, ESTIMATE_BGR, thickness=2)
+            text = f"cam {c + 1}" if labels_F is None or c else f"{labels_F[f]}  cam {c + 1}"
+            cv2.putText(
+                tile, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
+            )
+            tiles.append(tile)
+        rows.append(np.concatenate(tiles, axis=1))
+    grid = np.concatenate(rows, axis=0)
+    for i, (text, colour) in enumerate((("truth", TRUTH_BGR), ("estimate", ESTIMATE_BGR))):
+        cv2.putText(
+            grid,
+            text,
+            (grid.shape[1] - 80, 18 + 18 * i),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
+    ok, png = cv2.imencode(".png", grid)
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode the frame grid for {path}")
+    return _write_bytes(path, png.tobytes())
+
+
+# --- PVH volumes ---------------------------------------------------------------------------------
+
+
+def world_to_voxel(points_Nx3: np.ndarray, centre_3: np.ndarray, extent: float, n: int):
+    """Continuous voxel indices ``(N, 3)`` of world points (metres) in a cube of ``n³`` voxels of
+    edge ``extent`` (metres) centred on ``centre_3``: the inverse of docs/conventions.md's
+    ``world = centre + (idx − (n−1)/2) · extent / n``, so a voxel's centre maps to its index."""
+    points = _check_joints(points_Nx3, "points_Nx3", (None, 3))
+    centre = _check_joints(centre_3, "centre_3", (3,))
+    if not (extent > 0 and n > 0):
+        raise ValueError(f"extent, n: expected positive values, got {extent}, {n}")
+    return (points - centre) / (extent / n) + (n - 1) / 2
+
+
+# Panels of the max-projection figure: (title, projected-out axis, horizontal axis, vertical
+# axis). World y is up, so it is vertical wherever it is shown; the top view looks down y.
+_PANELS = (
+    ("front: max over z", 2, 0, 1),
+    ("side: max over x", 0, 2, 1),
+    ("top: max over y", 1, 0, 2),
+)
+_AXIS_NAMES = "xyz"
+
+
+def volume_projections_figure(
+    volume_NxNxN: np.ndarray,
+    centre_3: np.ndarray,
+    extent: float,
+    truth_Jx3: np.ndarray | None = None,
+    estimate_Jx3: np.ndarray | None = None,
+    parents: Sequence[int] = TOTALCAPTURE_21.parents,
+    title: str = "PVH max-projections",
+) -> tuple[Figure, tuple[Axes, Axes, Axes]]:
+    """The figure of ``plot_volume_projections`` and its three axes (front, side, top).
+
+    In every axes, data coordinates are voxel indices: the voxel (i, j, k) shows at the data point
+    (horizontal index, vertical index) of the panel (front: (i, j), side: (k, j), top: (i, k)).
+    """
+    volume = np.asarray(volume_NxNxN)
+    if volume.ndim != 3 or len(set(volume.shape)) != 1:
+        raise ValueError(f"volume_NxNxN: expected a cube of shape (N, N, N), got {volume.shape}")
+    n = volume.shape[0]
+    skeletons = []
+    for joints, name, colour in (
+        (truth_Jx3, "truth_Jx3", TRUTH_COLOUR),
+        (estimate_Jx3, "estimate_Jx3", ESTIMATE_COLOUR),
+    ):
+        if joints is not None:
+            ijk = world_to_voxel(joints, centre_3, extent, n)
+            skeletons.append((ijk, validate_parents(parents, len(ijk)), colour, name[:-4]))
+    vmax = 255 if volume.dtype == np.uint8 else max(float(np.nanmax(volume)), 1e-12)
+    fig = _new_figure(11.0, 4.0)
+    axes = tuple(fig.subplots(1, 3))
+    for ax, (panel, out_axis, h, v) in zip(axes, _PANELS, strict=True):
+        image = volume.max(axis=out_axis)  # remaining axes keep their order, so (h, v) or (v, h)
+        rows_are_v = [a for a in range(3) if a != out_axis].index(v) == 0
+        image = image if rows_are_v else image.T
+        ax.imshow(
+            image,
+            cmap="gray",
+            vmin=0,
+            vmax=vmax,
+            origin="lower",
+            interpolation="nearest",
+            extent=(-0.5, n - 0.5, -0.5, n - 0.5),
+        )
+        for ijk, par, colour, label in skeletons:
+            for j, p in enumerate(par):
+                if p >= 0:
+                    ax.plot(ijk[[p, j], h], ijk[[p, j], v], color=colour, linewidth=1.5)
+            ax.plot(ijk[:, h], ijk[:, v], "o", color=colour, markersize=3.5, label=label)
+        ax.set_xlim(-0.5, n - 0.5)
+        ax.set_ylim(-0.5, n - 0.5)
+        ax.set_title(panel, fontsize=10)
+        ax.set_xlabel(f"{_AXIS_NAMES[h]} (voxel)")
+        ax.set_ylabel(f"{_AXIS_NAMES[v]} (voxel)")
+    if skeletons:
+        axes[0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(f"{title} ({n}³ voxels of {1000 * extent / n:.0f} mm)")
+    return fig, axes
+
+
+def plot_volume_projections(
+    volume_NxNxN: np.ndarray,
+    centre_3: np.ndarray,
+    extent: float,
+    path: PathLike,
+    truth_Jx3: np.ndarray | None = None,
+    estimate_Jx3: np.ndarray | None = None,
+    parents: Sequence[int] = TOTALCAPTURE_21.parents,
+    title: str = "PVH max-projections",
+) -> Path:
+    """PNG of a PVH volume's max-projections along z, x and y (front, side, top) with skeletons.
+
+    ``volume_NxNxN``: ``volume[i, j, k]`` over world x, y, z (docs/conventions.md), uint8 (0–255)
+    or float; ``centre_3``, ``extent``: the grid's world centre and edge, metres; joints in world
+    metres are mapped to voxel indices with ``world_to_voxel`` (truth green, estimate red).
+    """
+    fig, _ = volume_projections_figure(
+        volume_NxNxN, centre_3, extent, truth_Jx3, estimate_Jx3, parents, title
+    )
+    return save_figure(fig, path)
