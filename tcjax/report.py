@@ -82,7 +82,9 @@ Table = dict[str, dict[str, float]]
 # --- checks at the edge --------------------------------------------------------------------------
 
 
-def _check_joints(x: np.ndarray, name: str, shape: tuple[int | None, ...] | None = None):
+def _check_joints(
+    x: np.ndarray, name: str, shape: tuple[int | None, ...] | None = None
+) -> np.ndarray:
     """``x`` as float64 of shape ``(_, J, 3)`` (or ``shape``, None = any size); ValueError else."""
     a = np.asarray(x)
     if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
@@ -525,7 +527,9 @@ def draw_skeletons_on_frames(
 # --- PVH volumes ---------------------------------------------------------------------------------
 
 
-def world_to_voxel(points_Nx3: np.ndarray, centre_3: np.ndarray, extent: float, n: int):
+def world_to_voxel(
+    points_Nx3: np.ndarray, centre_3: np.ndarray, extent: float, n: int
+) -> np.ndarray:
     """Continuous voxel indices ``(N, 3)`` of world points (metres) in a cube of ``n³`` voxels of
     edge ``extent`` (metres) centred on ``centre_3``: the inverse of docs/conventions.md's
     ``world = centre + (idx − (n−1)/2) · extent / n``, so a voxel's centre maps to its index."""
