@@ -117,7 +117,7 @@ FAMILIES: dict[str, Family] = {
     "rom": Family((0.0, 0.0), True, 0.0, 0.04, (0.1, 0.3), 0.0),
     "walking": Family((0.6, 1.6), False, 0.9, 0.08, (0.1, 0.5), 0.0),
     "acting": Family((0.0, 0.8), False, 1.0, 0.3, (0.1, 0.7), 0.6),
-    "freestyle": Family((0.0, 1.7), False, 2.0, 0.7, (0.2, 1.3), 0.0),
+    "freestyle": Family((0.0, 1.7), False, 2.0, 0.6, (0.2, 1.0), 0.0),
 }
 
 # ROM takes: which (joint, axis) pairs each take sweeps through their range, in order. Legs go
@@ -243,22 +243,33 @@ def _gait(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
     return out
 
 
-def _rom_layer(take: int, num_frames: int) -> np.ndarray:
-    """Offsets ``(T, J, 3)`` that take each (joints, axis) of the ROM take to 90 % of its upper,
-    then its lower limit, two or three axes under way at any time."""
+_ROM_PEAK_SPEED = np.deg2rad(200.0)  # rad/s at the fastest point of a sweep
+_ROM_TURN_RATE = np.deg2rad(30.0)  # rad/s, the performer turns slowly on the spot
+_BUMP_PEAK_SLOPE = 4.08  # max |d/dx sin⁴(πx)|, at sin²(πx) = 3/4
+
+
+def _rom_layer(take: int, num_frames: int, fps: float, rng: np.random.Generator) -> np.ndarray:
+    """Offsets ``(T, J, 3)`` that take each (joints, axis) of the ROM take towards its upper,
+    then its lower limit, at a human pace (peak ``_ROM_PEAK_SPEED``), about two sweeps under way
+    at a time (never two on the same axis), starting at a random entry of the take's list and
+    cycling through it; a take too short for the whole list sweeps the part that fits."""
     entries = _ROM_TAKES[take]
+    first = rng.integers(len(entries))
+    entries = entries[first:] + entries[:first]
     out = np.zeros((num_frames, TOTALCAPTURE_21.num_joints, 3))
-    x = np.linspace(0.0, 1.0, num_frames)
-    n_windows = 2 * len(entries)
-    overlap = 2.5
-    width = overlap / (n_windows + overlap - 1)  # windows of this length, start to start 1/overlap
-    for i, (joints, axis) in enumerate(entries):
-        for w, limits in ((2 * i, JOINT_LIMITS.upper_Jx3), (2 * i + 1, JOINT_LIMITS.lower_Jx3)):
-            start = w * width / overlap
-            b = bump((x - start) / width)
-            for j in TOTALCAPTURE_21.indices(joints):
-                target = limits[j, axis] - JOINT_LIMITS.neutral_Jx3[j, axis]
-                out[:, j, axis] += 0.9 * target * b
+    t = np.arange(num_frames) / fps
+    start, step = 0.0, 0.0
+    free_at: dict[tuple, float] = {}
+    while start < t[-1]:
+        for joints, axis in entries:
+            for limits in (JOINT_LIMITS.upper_Jx3, JOINT_LIMITS.lower_Jx3):
+                idx = list(TOTALCAPTURE_21.indices(joints))
+                target = 0.95 * (limits[idx, axis] - JOINT_LIMITS.neutral_Jx3[idx, axis])
+                length = max(np.abs(target).max() * _BUMP_PEAK_SLOPE / _ROM_PEAK_SPEED, 0.5)
+                start = max(start + step, free_at.get((joints, axis), 0.0))
+                out[:, idx, axis] += target[None, :] * bump((t - start) / length)[:, None]
+                free_at[(joints, axis)] = start + length
+                step = length / 2
     return out
 
 
@@ -303,7 +314,7 @@ def _path(rng: np.random.Generator, family: Family, num_frames: int, fps: float)
         # centre is straight behind, and is smooth in position and heading.
         diff = np.arctan2(-p[0], -p[1]) - h
         outside = np.clip((np.hypot(*p) - _STEER_RADIUS_M) / 0.4, 0.0, 1.0)
-        steer = 3.0 * outside**2 * (3 - 2 * outside) * (np.sin(diff) + 0.5 * (1 - np.cos(diff)))
+        steer = 4.0 * outside**2 * (3 - 2 * outside) * (np.sin(diff) + 0.5 * (1 - np.cos(diff)))
         heading[i] = h + dt * (turn[i - 1] + steer)
         xz[i] = p + dt * speed[i - 1] * np.array([np.sin(heading[i]), np.cos(heading[i])])
     stride_hz = 0.45 + 0.33 * speed
@@ -324,9 +335,10 @@ def make_motion(sequence: str, num_frames: int, fps: float, rng: np.random.Gener
     wander = smooth_signals(rng, num_frames, fps, family.expression_hz, J * 3).reshape(-1, J, 3)
     offsets = family.expression * half * wander
     if family.standing:
-        heading = rng.uniform(-np.pi, np.pi) + np.linspace(0.0, 2 * np.pi, num_frames)
+        turn = _ROM_TURN_RATE * rng.choice([-1.0, 1.0])
+        heading = rng.uniform(-np.pi, np.pi) + turn * np.arange(num_frames) / fps
         xz = np.tile(rng.uniform(-0.8, 0.8, size=2), (num_frames, 1))
-        offsets = offsets + _rom_layer(take, num_frames)
+        offsets = offsets + _rom_layer(take, num_frames, fps, rng)
     else:
         speed, heading, xz, phase = _path(rng, family, num_frames, fps)
         offsets = offsets + _gait(phase, speed / 1.4)

@@ -128,6 +128,7 @@ class Subject:
       body: the capsules, sized for this subject.
       albedo_Mx3_bgr: float64 in [0, 255], the colour of each of ``MATERIALS`` (BGR, OpenCV order).
       stature_m: standing height, sole to the top of the head capsule, metres.
+      scale, girth: the build factors it was made with (1, 1 is the template adult).
     """
 
     number: int
@@ -135,6 +136,8 @@ class Subject:
     body: Body
     albedo_Mx3_bgr: np.ndarray
     stature_m: float
+    scale: float
+    girth: float
 
 
 def _hsv_to_bgr(h: float, s: float, v: float) -> np.ndarray:
@@ -187,18 +190,27 @@ def standing_stature(skeleton: Skeleton, body: Body) -> float:
     return float(np.max(up + radius) - np.min(up - radius))
 
 
-def make_subject(number: int, rng: np.random.Generator) -> Subject:
-    """One subject with anthropometrics drawn from ``rng``.
+SCALE_RANGE = (0.9, 1.1)
+GIRTH_RANGE = (0.85, 1.3)
+_STRATA = 5  # builds are spread over this many strata, so that any 5 subjects differ clearly
 
-    Overall size ×[0.9, 1.1] (about 1.6–1.95 m tall), each segment group (torso, head,
-    shoulders, upper arms, forearms, hip width, thighs, shins) a further ×[0.93, 1.07], limb
-    girth ×[0.85, 1.3].
-    """
+
+def _stratum_value(stratum: int, jitter: float, value_range: tuple[float, float]) -> float:
+    """A value in stratum ``stratum`` of ``_STRATA`` equal parts of ``value_range``, placed
+    ``jitter`` in [-1, 1] about the stratum's centre by at most 30 % of its width."""
+    lo, hi = value_range
+    width = (hi - lo) / _STRATA
+    return lo + width * (stratum + 0.5 + 0.3 * jitter)
+
+
+def make_subject(number: int, rng: np.random.Generator, scale: float, girth: float) -> Subject:
+    """One subject of overall size ``scale`` (1 is the 1.75 m template) and limb ``girth`` (1 is
+    the template's build), with the rest drawn from ``rng``: each segment group (torso, head,
+    shoulders, upper arms, forearms, hip width, thighs, shins) a further ×[0.93, 1.07], and the
+    clothing colours."""
     if number < 1:
         raise ValueError(f"number: expected a 1-based subject number, got {number}")
-    scale = rng.uniform(0.9, 1.1)
     factors = {name: rng.uniform(0.93, 1.07) for name in _SEGMENTS}
-    girth = rng.uniform(0.85, 1.3)
     per_joint = np.full(TOTALCAPTURE_21.num_joints, scale)
     for segment, joints in _SEGMENTS.items():
         for j in TOTALCAPTURE_21.indices(joints):
@@ -211,14 +223,28 @@ def make_subject(number: int, rng: np.random.Generator) -> Subject:
         body=body,
         albedo_Mx3_bgr=_draw_albedo(rng),
         stature_m=standing_stature(skeleton, body),
+        scale=float(scale),
+        girth=float(girth),
     )
 
 
 def make_subjects(num_subjects: int, seed: int) -> tuple[Subject, ...]:
-    """Subjects 1..num_subjects; subject n depends only on (seed, n), not on how many are made."""
+    """Subjects 1..num_subjects; subject n depends only on (seed, n), not on how many are made.
+
+    Sizes (``SCALE_RANGE``, about 1.6–1.95 m) and girths (``GIRTH_RANGE``) are stratified: a
+    seeded permutation gives each of every 5 consecutive subjects its own fifth of each range,
+    so seen and unseen subjects differ in build as well as in proportions.
+    """
     if num_subjects < 1:
         raise ValueError(f"num_subjects: expected at least 1, got {num_subjects}")
-    return tuple(
-        make_subject(n, seeding.stream(seed, seeding.SUBJECT, n))
-        for n in range(1, num_subjects + 1)
-    )
+    subjects = []
+    for n in range(1, num_subjects + 1):
+        block = (n - 1) // _STRATA  # each block of 5 subjects has its own permutations
+        perms = seeding.stream(seed, seeding.SUBJECT, 0, block)
+        scale_strata, girth_strata = perms.permutation(_STRATA), perms.permutation(_STRATA)
+        rng = seeding.stream(seed, seeding.SUBJECT, n)
+        k = (n - 1) % _STRATA
+        scale = _stratum_value(scale_strata[k], rng.uniform(-1, 1), SCALE_RANGE)
+        girth = _stratum_value(girth_strata[k], rng.uniform(-1, 1), GIRTH_RANGE)
+        subjects.append(make_subject(n, rng, scale, girth))
+    return tuple(subjects)
