@@ -1,0 +1,160 @@
+"""total_capture dataset: TotalCapture (Trumble et al., BMVC 2017), one example per frame set.
+
+Build (manual download; see ``MANUAL_DOWNLOAD_INSTRUCTIONS``)::
+
+    python -m data_pipelines.total_capture --manual_dir <TotalCapture root> --data_dir <tfds dir>
+
+Read, without TensorFlow::
+
+    tfds.data_source("total_capture/pvh", split="train", data_dir=<tfds dir>)
+
+The description (README.md), citation (CITATIONS.bib) and tags (TAGS.txt) are read by tfds from
+beside this file. The work is done by ``tcjax.dataset``; this module only maps it onto tfds. (The
+tfds test harness forbids ``os`` and ``open`` here, so files are touched through tcjax only.)
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+
+import tensorflow_datasets as tfds
+from etils import epath
+
+from tcjax import dataset
+from tcjax.formats import totalcapture as tc
+
+_HOMEPAGE = "https://cvssp.org/data/totalcapture/"
+
+MANUAL_DOWNLOAD_INSTRUCTIONS = """\
+TotalCapture is licensed for research and cannot be downloaded automatically. Request it at
+https://cvssp.org/data/totalcapture/ and unpack it so that `manual_dir` is the capture root:
+
+  <manual_dir>/calibration.cal                               the 8 cameras
+  <manual_dir>/s1/walking2/TC_S1_walking2_cam1.mp4 ... _cam8.mp4   videos (one per camera)
+  <manual_dir>/s1/walking2/gt_skel_gbl_pos.txt               Vicon joint positions (inches)
+  <manual_dir>/s1/walking2/gt_skel_gbl_ori.txt               Vicon joint orientations (xyzw)
+  <manual_dir>/s1/walking2/s1_walking2_Xsens.sensors         the 13 IMUs
+  <manual_dir>/s1/walking2/s1_walking2_calib_imu_bone.txt    IMU → bone calibration
+  <manual_dir>/s1/walking2/s1_walking2_calib_imu_ref.txt     IMU reference → world calibration
+  ... the same for every subject s1..s5 and sequence rom1-3, walking1-3, acting1-3, freestyle1-3
+  (letter case of directory and file names does not matter; absent sequences are skipped).
+
+Mattes, one of:
+  <manual_dir>/sN/<seq>/mattes/TC_SN_<seq>_camK_matte.mp4    the sequence's own soft mattes
+  <manual_dir>/sN/<seq>/clean_plates/camK.png                a clean plate per camera for the
+  <manual_dir>/clean_plates/camK.png                         sequence, else for the whole capture
+The IMU AuxFields files (<Seq>_Xsens_AuxFields.sensors) may be present and are not used.
+"""
+
+
+@dataclasses.dataclass(eq=False)
+class TotalCaptureConfig(tfds.core.BuilderConfig):
+    """A BuilderConfig carrying the ``tcjax.dataset.BuildOptions`` of its examples."""
+
+    options: dataset.BuildOptions = dataclasses.field(default_factory=dataset.BuildOptions)
+
+
+def _features(options: dataset.BuildOptions) -> tfds.features.FeaturesDict:
+    """Every array as a ``Tensor`` feature (Image/Video would need TensorFlow to decode); the
+    volume and mattes are mostly zeros, so zlib shrinks them several times over."""
+    features: dict[str, tfds.features.FeatureConnector] = {"sequence": tfds.features.Text()}
+    for key, (shape, dtype) in dataset.example_spec(options).items():
+        compress = key in ("volume", "mattes")
+        features[key] = tfds.features.Tensor(
+            shape=shape,
+            dtype=dtype,
+            encoding=tfds.features.Encoding.ZLIB if compress else tfds.features.Encoding.NONE,
+        )
+    return tfds.features.FeaturesDict(features)
+
+
+class Builder(tfds.core.GeneratorBasedBuilder):
+    """DatasetBuilder for total_capture (see the module docstring).
+
+    Args:
+      num_workers: processes building sequences in parallel (default: ``TCJAX_DATASET_WORKERS``
+        from the environment, else one per CPU core); 1 builds in the calling process.
+      **kwargs: as ``tfds.core.GeneratorBasedBuilder`` (data_dir, config, ...).
+    """
+
+    VERSION = tfds.core.Version("1.0.0")
+    RELEASE_NOTES = {"1.0.0": "Initial release: configs pvh and mattes, the paper's splits."}
+    MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
+    BUILDER_CONFIGS = [
+        TotalCaptureConfig(
+            name="pvh",
+            description="Per frame a 30³ PVH volume (uint8 ×255) on a 2 m cube at the performer.",
+            options=dataset.BuildOptions(output="pvh"),
+        ),
+        TotalCaptureConfig(
+            name="mattes",
+            description="Per frame the 8 soft mattes (uint8 ×255), 240 pixels wide at most.",
+            options=dataset.BuildOptions(output="mattes"),
+        ),
+    ]
+    DEFAULT_CONFIG_NAME = "pvh"
+
+    def __init__(self, *, num_workers: int | None = None, **kwargs):
+        self._num_workers = dataset.default_num_workers() if num_workers is None else num_workers
+        self._store: dataset.SequenceStore | None = None
+        super().__init__(**kwargs)
+
+    @property
+    def options(self) -> dataset.BuildOptions:
+        return self.builder_config.options
+
+    def _info(self) -> tfds.core.DatasetInfo:
+        return self.dataset_info_from_configs(
+            features=_features(self.options),
+            supervised_keys=None,
+            homepage=_HOMEPAGE,
+            metadata=tfds.core.MetadataDict(),
+        )
+
+    def _split_generators(self, dl_manager: tfds.download.DownloadManager):
+        index = tc.index_capture(dl_manager.manual_dir)
+        if index.calibration is None:
+            raise tc.FormatError(tc.calibration_path(index.root), None, "file not found")
+        members, skipped = {}, {}
+        for split in dataset.PROTOCOL:
+            present, skipped[split] = dataset.select_sequences(index, split)
+            if present:
+                members[split] = present
+        if not members:
+            raise ValueError(
+                f"{index.root}: no sequence of the paper's protocol found (present: "
+                f"{[dataset.sequence_label(e) for e in index.sequences]}); see "
+                "MANUAL_DOWNLOAD_INSTRUCTIONS for the expected layout"
+            )
+        uses = collections.Counter(
+            dataset.sequence_label(e) for entries in members.values() for e in entries
+        )
+        # Scratch inside tfds's incomplete directory: an interrupted build leaves it only there.
+        self._store = dataset.SequenceStore(
+            index.calibration,
+            self.options,
+            epath.Path(self.data_dir) / "scratch",
+            uses,
+            num_workers=self._num_workers,
+        )
+        self._skipped = skipped
+        self.info.metadata.update(dataset.options_metadata(self.options))
+        return {split: self._generate_examples(split, members[split]) for split in members}
+
+    def _generate_examples(self, split: str, entries: list[tc.SequenceEntry]):
+        """Yields (key, example) for every frame of every sequence of ``split``."""
+        assert self._store is not None, "_split_generators creates the store"
+        for built in self._store.iter_built(entries, desc=split):
+            yield from dataset.frame_examples(built)
+        self.info.metadata.update(dataset.build_summary(self._store.reports, self._skipped))
+
+    def _download_and_prepare(self, dl_manager, download_config):
+        # Whatever happens, the scratch space goes before tfds renames its directory into place.
+        try:
+            super()._download_and_prepare(dl_manager, download_config)
+        finally:
+            if self._store is not None:
+                self._store.close()
+                self._store = None
+
