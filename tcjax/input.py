@@ -22,6 +22,8 @@ to its segment's start repeats the segment's first frame, so every frame gets an
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -102,6 +104,16 @@ class SubsetSource:
 
     def __getitem__(self, i: int) -> Any:
         return self.source[int(self.rows[i])]
+
+    def __repr__(self) -> str:
+        # grain compares reprs to check a checkpoint's iterator belongs to this source.
+        return f"SubsetSource({self.source!r}, rows={_digest(self.rows)})"
+
+
+def _digest(array: np.ndarray) -> str:
+    """A short content hash naming an index array in a repr."""
+    array = np.ascontiguousarray(array)
+    return f"{array.shape}:{hashlib.sha1(array.tobytes()).hexdigest()[:12]}"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -280,6 +292,9 @@ class NpyArray:
     def __getitem__(self, rows: Any) -> np.ndarray:
         return self.array[rows]
 
+    def __repr__(self) -> str:
+        return f"NpyArray({str(self.path)!r})"
+
     def __len__(self) -> int:
         return len(self.array)
 
@@ -374,6 +389,10 @@ class WindowSource:
     def __len__(self) -> int:
         return len(self.windows)
 
+    def __repr__(self) -> str:
+        streams = ", ".join(str(s.path) for s in self.streams)
+        return f"WindowSource({self.joints.path.parent}, [{streams}], {_digest(self.windows)})"
+
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
         rows = self.windows[i]
         centre = np.asarray(self.centre[rows[-1]], np.float32)
@@ -419,6 +438,18 @@ def pad_rows(x: np.ndarray, rows: int) -> np.ndarray:
     return np.concatenate([x, np.repeat(x[-1:], rows - len(x), axis=0)]) if len(x) < rows else x
 
 
+@functools.cache
+def _imu_solver(skeleton):
+    """The jitted FK solve of a batch of frames, each with its own calibration and offsets."""
+    from tcjax import imu
+
+    def one(q_imu, q_bone, q_ref, root, offsets):
+        R_bone = imu.bone_orientations(q_imu[None], q_bone, q_ref)
+        return imu.imu_pose(R_bone, skeleton, root[None], offsets_Jx3=offsets).joints_TxJx3[0]
+
+    return jax.jit(jax.vmap(one))
+
+
 def imu_estimates(frames: FrameArrays, skeleton=None, chunk: int = 1024) -> np.ndarray:
     """World joints ``(N, J, 3)`` from each cached frame's IMU readings by the FK solve.
 
@@ -426,16 +457,9 @@ def imu_estimates(frames: FrameArrays, skeleton=None, chunk: int = 1024) -> np.n
     PVH without ground truth); each frame uses its subject's rest offsets. Frames with a lost
     sensor (NaN) give NaN in the joints below it, which :func:`finite_rows` leaves out of training.
     """
-    from tcjax import imu
     from tcjax.skeleton import TOTALCAPTURE_21
 
-    skeleton = TOTALCAPTURE_21 if skeleton is None else skeleton
-
-    def one(q_imu, q_bone, q_ref, root, offsets):
-        R_bone = imu.bone_orientations(q_imu[None], q_bone, q_ref)
-        return imu.imu_pose(R_bone, skeleton, root[None], offsets_Jx3=offsets).joints_TxJx3[0]
-
-    solve = jax.jit(jax.vmap(one))
+    solve = _imu_solver(TOTALCAPTURE_21 if skeleton is None else skeleton)
     n = len(frames)
     out = []
     for start in range(0, n, chunk):

@@ -1,0 +1,79 @@
+"""Experiments as Python config files: each defines ``get_config(arg=None)`` and ``sweep()``.
+
+``arg`` is the short string after the file's colon on the command line
+(``--config=experiments/demo.py:runlocal``), parsed by :func:`parse_arg` into typed defaults.
+:func:`base_config` is the shape every experiment shares; files change its values only.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+
+def parse_arg(arg: str | None, **defaults: bool | int | float | str) -> ml_collections.ConfigDict:
+    """``"subjects=2,runlocal"`` → ConfigDict of ``defaults`` updated, each value cast to its
+    default's type; a bare name sets a bool to True. Unknown names raise ValueError."""
+    out = ml_collections.ConfigDict(dict(defaults))
+    for item in filter(None, (part.strip() for part in (arg or "").split(","))):
+        name, sep, value = item.partition("=")
+        if name not in defaults:
+            raise ValueError(f"arg: unknown setting {name!r}; known: {sorted(defaults)}")
+        kind = type(defaults[name])
+        if kind is bool:
+            if sep and value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"arg: {name} takes true/false, got {value!r}")
+            out[name] = not sep or value.lower() in ("true", "1")
+        elif not sep:
+            raise ValueError(f"arg: {name} needs a value ({name}=...)")
+        else:
+            out[name] = kind(value)
+    return out
+
+
+def train_config(**overrides) -> ml_collections.ConfigDict:
+    """One stage's optimiser and loop settings (RMSprop, as in the paper)."""
+    cfg = ml_collections.ConfigDict(dict(
+        learning_rate=1e-3,
+        rmsprop_decay=0.9,  # Keras/TF default; the paper does not say
+        rmsprop_eps=1e-8,
+        batch_size=32,
+        eval_batch_size=64,
+        num_steps=1000,
+        eval_every_steps=500,
+        log_every_steps=50,
+    ))
+    cfg.update(overrides)
+    return cfg
+
+
+def base_config() -> ml_collections.ConfigDict:
+    """The paper's architecture and optimisers; data and run length set by each experiment."""
+    config = ml_collections.ConfigDict()
+    config.seed = 0
+    config.stages = "pvh,lstm,fusion"
+    config.data = ml_collections.ConfigDict(dict(
+        name="total_capture/pvh",
+        data_dir="data/tfds",
+        train_split="train",
+        eval_splits="test",          # comma-separated; predictions are written for each
+        val_fraction=0.1,            # the last 10 % of each training sequence validates
+        worker_count=0,              # grain worker processes (0: read in the main process)
+        cache_batch_size=256,
+    ))
+    config.pvh = ml_collections.ConfigDict(dict(
+        # Table 1: Conv1 5³/64 s2, Conv2 3³/96, Conv3 3³/96, MP1, Conv4 3³/96, MP2, FC 1024, 1024.
+        model=dict(volume_size=30, conv_features=(64, 96, 96, 96), fc_features=(1024, 1024),
+                   dropout_rate=0.5, conv_impl="winograd"),  # winograd: fastest on CPU
+        rotate=True,                 # random rotation θ ∈ [0, 2π) about the vertical axis
+        train=train_config(learning_rate=1e-4),
+    ))
+    config.lstm = ml_collections.ConfigDict(dict(
+        look_back=5,
+        model=dict(hidden_size=1024, num_layers=2),
+        train=train_config(learning_rate=1e-3),
+    ))
+    config.fusion = ml_collections.ConfigDict(dict(
+        model=dict(hidden_size=64),
+        train=train_config(learning_rate=1e-4),
+    ))
+    return config

@@ -1,0 +1,47 @@
+"""The demo: all three stages on the embedded synthetic capture, in minutes on 2 CPU cores.
+
+    make dataset                       # writes the synthetic capture's tfds dataset to data/tfds
+    python -m tcjax.main --config=experiments/demo.py --workdir=work/demo
+
+The architecture is the paper's with narrow layers (the synthetic capture is small and the
+machine has two cores); optimisers and learning rates are the paper's. ``arg`` ``runlocal`` gives
+a setting that runs every stage for a couple of steps, for tests and smoke checks:
+``--config=experiments/demo.py:runlocal``.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from experiments import base_config, parse_arg
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+    """``arg``: ``runlocal`` (tiny nets, two steps per stage)."""
+    args = parse_arg(arg, runlocal=False)
+    config = base_config()
+    config.data.val_fraction = 0.2
+    config.pvh.model.update(conv_features=(8, 16, 16, 16), fc_features=(128, 128))
+    config.lstm.model.update(hidden_size=128)
+    config.pvh.train.update(learning_rate=3e-4, batch_size=16, num_steps=600,
+                            eval_every_steps=200)
+    config.lstm.train.update(batch_size=64, num_steps=400, eval_every_steps=200)
+    config.fusion.train.update(batch_size=64, num_steps=400, eval_every_steps=200)
+    if args.runlocal:
+        # XLA's own convolution compiles fastest; the tiny run is all compilation.
+        config.pvh.model.update(conv_features=(2, 2, 2, 2), fc_features=(8, 8), conv_impl="xla")
+        config.lstm.model.update(hidden_size=4)
+        config.fusion.model.update(hidden_size=4)
+        for stage in ("pvh", "lstm", "fusion"):
+            config[stage].train.update(batch_size=2, eval_batch_size=4, num_steps=2,
+                                       eval_every_steps=2, log_every_steps=1)
+    return config
+
+
+def sweep() -> list[dict[str, object]]:
+    """The ConvNet's learning rate against its width."""
+    return [
+        {"pvh.train.learning_rate": lr, "pvh.model.conv_features": widths}
+        for lr in (1e-3, 3e-4)
+        for widths in ((8, 16, 16, 16), (16, 24, 24, 24))
+    ]

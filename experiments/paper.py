@@ -1,0 +1,39 @@
+"""The paper's hyperparameters on the full TotalCapture (Trumble et al., BMVC 2017, §3.2).
+
+Build the dataset first (``make dataset DATA=<TotalCapture root>``), then on a GPU machine::
+
+    python -m tcjax.main --config=experiments/paper.py --workdir=work/paper \
+        --config.data.data_dir=data/tfds
+
+From the paper: the ConvNet of Table 1 with 50 % dropout after both max-pools and rotation
+augmentation about the vertical axis; two LSTM layers of 1024 cells, look-back 5, RMSprop at 1e-3;
+a 64-unit fusion layer, RMSprop at 1e-4. Not in the paper, so ours: the ConvNet's learning rate
+(1e-4, RMSprop), batch sizes, step counts, and the validation frames (the last 10 % of each
+training sequence, used only to pick the best checkpoint).
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from experiments import base_config, parse_arg
+
+
+def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
+    """``arg``: ``convnet_lr=<float>`` (default 1e-4)."""
+    args = parse_arg(arg, convnet_lr=1e-4)
+    config = base_config()
+    config.data.worker_count = 8
+    config.pvh.model.conv_impl = "xla"  # cuDNN on the GPU; "winograd" is the CPU's fast path
+    config.pvh.train.update(learning_rate=args.convnet_lr, batch_size=32, eval_batch_size=256,
+                            num_steps=150_000, eval_every_steps=5_000, log_every_steps=100)
+    config.lstm.train.update(batch_size=256, eval_batch_size=1024, num_steps=50_000,
+                             eval_every_steps=2_500, log_every_steps=100)
+    config.fusion.train.update(batch_size=256, eval_batch_size=1024, num_steps=30_000,
+                               eval_every_steps=2_500, log_every_steps=100)
+    return config
+
+
+def sweep() -> list[dict[str, float]]:
+    """The one rate the paper leaves open: the ConvNet's."""
+    return [{"pvh.train.learning_rate": lr} for lr in (3e-4, 1e-4, 3e-5)]

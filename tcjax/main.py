@@ -1,0 +1,40 @@
+"""Train the paper's stages from an experiment config.
+
+    python -m tcjax.main --config=experiments/demo.py --workdir=work/demo \
+        [--config.pvh.train.learning_rate=3e-4 ...] [--stages=pvh,lstm,fusion]
+
+The config is locked: an override of a key that does not exist, or of the wrong type, fails
+before anything runs. Rerunning the same command resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+
+from absl import app, flags
+from ml_collections import config_flags
+
+from tcjax import train
+
+_CONFIG = config_flags.DEFINE_config_file(
+    "config", None, "Experiment config file, e.g. experiments/demo.py[:arg].", lock_config=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, caches and metrics.")
+_STAGES = flags.DEFINE_string(
+    "stages", None, "Comma-separated subset of pvh,lstm,fusion; overrides config.stages.")
+flags.mark_flags_as_required(["config", "workdir"])
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        raise app.UsageError(f"unexpected arguments: {argv[1:]}")
+    logging.getLogger().setLevel(logging.INFO)
+    config = _CONFIG.value
+    if _STAGES.value is not None:
+        config.stages = _STAGES.value
+    summary = train.train_and_evaluate(config, _WORKDIR.value)
+    logging.info("validation MPJPE per stage (mm): %s",
+                 {name: s["val_mpjpe_mm"] for name, s in summary["stages"].items()})
+
+
+if __name__ == "__main__":
+    app.run(main)

@@ -1,0 +1,219 @@
+"""tcjax.train: every stage for real on tiny data, resume, determinism, NaN stop, sharding."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import types
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from experiments import demo
+from tcjax import input as tcinput
+from tcjax import train
+from tcjax.checkpoint import StageCheckpoints
+from tests.fake_capture import FakeCapture
+
+REPO = Path(__file__).resolve().parents[1]
+STREAMS = ("pvh", "imu", "pvh_tsp", "imu_tsp", "average", "fused")
+
+
+def tiny_config():
+    config = demo.get_config("runlocal")
+    config.data.val_fraction = 0.25
+    return config
+
+
+def fake_sources():
+    return {"train": FakeCapture(subjects=(1, 2), num_frames=8, seed=0),
+            "test": FakeCapture(subjects=(4,), num_frames=8, seed=1)}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """All three stages, two steps each, in one workdir."""
+    workdir = tmp_path_factory.mktemp("all")
+    sources = fake_sources()
+    summary = train.train_and_evaluate(tiny_config(), workdir, sources.__getitem__)
+    return workdir, summary, sources
+
+
+def test_all_stages_train_and_leave_checkpoints_metrics_and_predictions(trained):
+    workdir, summary, sources = trained
+    assert set(summary["stages"]) == {"pvh", "lstm_pvh", "lstm_imu", "fusion"}
+    for name, result in summary["stages"].items():
+        assert result["best_step"] == 2
+        assert np.isfinite(result["val_mpjpe_mm"]) and result["val_mpjpe_mm"] > 0
+        lines = [json.loads(x) for x in (workdir / name / "metrics.jsonl").read_text().splitlines()]
+        assert [x["step"] for x in lines if "loss" in x] == [1, 2]
+        assert [x["step"] for x in lines if "val_mpjpe_mm" in x] == [2]
+    assert summary["val_mpjpe_mm"] == summary["stages"]["fusion"]["val_mpjpe_mm"]
+    predictions = np.load(workdir / "predictions" / "test.npz")
+    n = len(sources["test"])
+    for stream in STREAMS:
+        assert predictions[stream].shape == (n, 21, 3)
+        assert np.all(np.isfinite(predictions[stream]))
+    np.testing.assert_allclose(predictions["average"],
+                               (predictions["pvh_tsp"] + predictions["imu_tsp"]) / 2, atol=1e-6)
+    assert set(predictions["subject"]) == {4}
+
+
+def test_rerun_skips_finished_stages(trained):
+    workdir, summary, sources = trained
+    logs = {name: (workdir / name / "metrics.jsonl").read_text() for name in summary["stages"]}
+    again = train.train_and_evaluate(tiny_config(), workdir, sources.__getitem__)
+    assert again["stages"] == summary["stages"]
+    for name, text in logs.items():
+        assert (workdir / name / "metrics.jsonl").read_text() == text
+
+
+def test_a_later_stage_without_its_predecessor_says_so(tmp_path):
+    config = tiny_config()
+    config.stages = "lstm"
+    with pytest.raises(FileNotFoundError, match="pvh: no checkpoint"):
+        train.train_and_evaluate(config, tmp_path, fake_sources().__getitem__)
+
+
+def test_parse_stages():
+    assert train.parse_stages("fusion, pvh") == ("pvh", "fusion")
+    with pytest.raises(ValueError, match="stages"):
+        train.parse_stages("pvh,cnn")
+
+
+def test_l2_loss_is_eq5_summed_over_coordinates_averaged_over_joints():
+    pred = np.zeros((2, 3, 3), np.float32)
+    target = np.zeros((2, 3, 3), np.float32)
+    target[0, 0] = [1.0, 2.0, 2.0]  # squared distance 9 on one of 6 joints
+    assert float(train.l2_loss(pred, target)) == pytest.approx(9.0 / 6)
+    assert float(train.mpjpe_mm(pred, target)) == pytest.approx(3000.0 / 6)
+
+
+def _restore(workdir: Path, task, step: int):
+    checkpoints = StageCheckpoints(workdir / "checkpoints")
+    try:
+        trainer = train.trainer_for(task, train.make_mesh())
+        return checkpoints.restore(step, train.abstract_state(trainer))
+    finally:
+        checkpoints.close()
+
+
+def _numpy(x: jax.Array) -> np.ndarray:
+    """An array's values; RNG keys (an RNN's carry stream) as their raw data."""
+    if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+        x = jax.random.key_data(x)
+    return np.asarray(x)
+
+
+def _step_lines(workdir: Path) -> list[dict]:
+    """The metrics a run logged, without wall-clock throughput."""
+    lines = [json.loads(x) for x in (workdir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in x.items() if k != "examples_per_s"} for x in lines]
+
+
+def test_resume_and_a_second_run_with_one_seed_repeat_every_step(trained, tmp_path):
+    # The ConvNet is stopped after step 1 and resumed (parameters, optimiser state, the data
+    # iterator, and keys that depend on the step only); the later stages then run afresh.
+    # Everything must match the uninterrupted run bit for bit (CPU).
+    workdir, summary, sources = trained
+    config = tiny_config()
+    config.stages = "pvh"
+    config.pvh.train.num_steps = 1
+    train.train_and_evaluate(config, tmp_path, sources.__getitem__)
+    assert _step_lines(tmp_path / "pvh")[-1]["step"] == 1
+    resumed = train.train_and_evaluate(tiny_config(), tmp_path, sources.__getitem__)
+    assert resumed["stages"] == summary["stages"]
+    for name, task in train.stage_tasks(tiny_config(), 21).items():
+        # The interrupted ConvNet also validated at its early stop (step 1); the rest is equal.
+        lines = [x for x in _step_lines(tmp_path / name) if "loss" in x or x["step"] == 2]
+        assert lines == _step_lines(workdir / name), name
+        a, b = _restore(workdir / name, task, 2), _restore(tmp_path / name, task, 2)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_array_equal(_numpy(x), _numpy(y), err_msg=name)
+    for stream in STREAMS:
+        np.testing.assert_array_equal(np.load(tmp_path / "predictions" / "test.npz")[stream],
+                                      np.load(workdir / "predictions" / "test.npz")[stream])
+
+
+class _NaNTargets:
+    """A source whose ground truth is NaN."""
+
+    def __init__(self, source):
+        self.source = source
+
+    def __len__(self):
+        return len(self.source)
+
+    def __getitem__(self, i):
+        return dict(self.source[i], joints=np.full((21, 3), np.nan, np.float32))
+
+
+def test_a_nan_loss_stops_the_run_naming_the_step(tmp_path):
+    config = tiny_config()
+    source = _NaNTargets(FakeCapture(subjects=(1,), num_frames=6))
+    data = train.Data(tcinput.SubsetSource(source, np.arange(4)),
+                      tcinput.SubsetSource(source, np.arange(4, 6)), (tcinput.VolumeRecord(),))
+    keys = tuple(jax.random.split(jax.random.key(0), 3))
+    with pytest.raises(FloatingPointError, match="pvh: loss is nan at step 1"):
+        train.fit(train.pvh_task(config, 21), data, config.pvh.train, tmp_path, keys,
+                  train.make_mesh())
+    assert StageCheckpoints(tmp_path / "checkpoints").latest_step() is None
+
+
+def test_batch_size_must_split_over_devices(tmp_path):
+    config = tiny_config()
+    config.pvh.train.update(batch_size=4, eval_batch_size=6)
+    three_devices = types.SimpleNamespace(devices=np.empty(3))
+    with pytest.raises(ValueError, match="batch_size=4 is not a multiple of the 3 devices"):
+        train.fit(train.pvh_task(config, 21), None, config.pvh.train, tmp_path, None,
+                  three_devices)
+
+
+def fusion_fit(workdir: Path) -> list[dict]:
+    """Two fusion steps of batch 4 on random streams; returns the logged metrics."""
+    frames = tcinput.FrameArrays(workdir / "cache")
+    tcinput.cache_frames(FakeCapture(subjects=(1,), num_frames=12), frames)
+    rng = np.random.default_rng(0)
+    streams = []
+    for name in ("a", "b"):
+        noise = rng.normal(scale=0.05, size=frames["joints"].shape).astype(np.float32)
+        tcinput.save_npy(workdir / f"{name}.npy", frames["joints"][:] + noise)
+        streams.append(tcinput.NpyArray(workdir / f"{name}.npy"))
+    rows = np.arange(len(frames))[:, None]
+    data = train.Data(tcinput.WindowSource(frames, streams, rows[:16]),
+                      tcinput.WindowSource(frames, streams, rows[16:]))
+    config = tiny_config()
+    config.fusion.train.update(batch_size=4, eval_batch_size=4)
+    keys = tuple(jax.random.split(jax.random.key(3), 3))
+    train.fit(train.fusion_task(config, 21), data, config.fusion.train, workdir / "fusion", keys,
+              train.make_mesh())
+    return _step_lines(workdir / "fusion")
+
+
+_SHARDED = textwrap.dedent("""
+    import json, sys
+    from pathlib import Path
+    import jax
+    from tests import test_train
+    assert jax.device_count() == 2, jax.devices()
+    print(json.dumps(test_train.fusion_fit(Path(sys.argv[1]))))
+""")
+
+
+def test_two_devices_split_the_batch_and_agree_with_one(tmp_path):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", _SHARDED, str(tmp_path / "two")], env=env,
+                         capture_output=True, text=True, check=False, cwd=REPO)
+    assert out.returncode == 0, out.stderr[-3000:]
+    two = json.loads(out.stdout.strip().splitlines()[-1])
+    one = fusion_fit(tmp_path / "one")
+    assert [x["step"] for x in two] == [x["step"] for x in one] == [1, 2, 2]
+    for a, b in zip(one, two, strict=True):
+        for key in a:
+            np.testing.assert_allclose(a[key], b[key], rtol=1e-5, err_msg=key)
