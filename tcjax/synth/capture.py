@@ -36,8 +36,10 @@ from tcjax.synth.motion import (
 from tcjax.synth.rig import make_rig
 from tcjax.synth.subjects import Subject, make_subjects
 
-DEFAULT_FRAMES = 300
-"""Frames per take of the demo capture (5 s at 60 Hz)."""
+DEFAULT_FRAMES = 200
+"""Frames per take of the demo capture (3.3 s at 60 Hz): 5 subjects × 12 takes × 8 cameras is
+96,000 images at 480 × 270. A worker spends about 1.9 ms of CPU per image (half of it in the mp4
+encoder), so two idle cores write the demo in about two minutes."""
 _matrix_to_quat = jax.jit(rotations.matrix_to_quat_wxyz)
 FLICKER_SIGMA = 0.03
 """Amplitude of the room's lighting flicker (relative gain), shared by all cameras."""

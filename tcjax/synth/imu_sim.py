@@ -23,6 +23,7 @@ import numpy as np
 
 from tcjax import rotations
 from tcjax.skeleton import IMU_BONES, IMU_SITES, imu_joint_indices
+from tcjax.synth.checks import check_shape
 from tcjax.synth.motion import Pose, smooth_signals
 from tcjax.synth.subjects import CAPSULE_NAMES, FORWARD, LEFT, RIGHT, UP, Subject
 
@@ -233,8 +234,9 @@ def simulate_imus(
     pose: Pose, rig: ImuRig, fps: float, noise: ImuNoise, rng: np.random.Generator
 ) -> ImuReadings:
     """The 13 sensors' readings over one take (see the module docstring for the model)."""
-    R = np.asarray(pose.R_global_TxJx3x3, np.float32)
-    p = np.asarray(pose.positions_TxJx3, np.float32)
+    p = check_shape("pose.positions_TxJx3", pose.positions_TxJx3, (None, None, 3))
+    R = check_shape("pose.R_global_TxJx3x3", pose.R_global_TxJx3x3, p.shape[:2] + (3, 3))
+    R, p = R.astype(np.float32), p.astype(np.float32)
     T = R.shape[0]
     S = len(rig.joint_S)
     if T < 3:

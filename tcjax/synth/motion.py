@@ -27,6 +27,7 @@ import numpy as np
 from tcjax import rotations
 from tcjax.kinematics import forward_kinematics_frames
 from tcjax.skeleton import REST_ROOT_ROTATION, TOTALCAPTURE_21, Skeleton
+from tcjax.synth.checks import check_shape
 from tcjax.synth.subjects import FOOT_CAPSULES, FORWARD, RIGHT, UP, Body
 
 SEQUENCES: tuple[str, ...] = tuple(
@@ -226,20 +227,19 @@ def _gait(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
     """Gait-cycle angle offsets ``(T, J, 3)`` radians for phase (T,) and amplitude (T,) ~ speed."""
     J = TOTALCAPTURE_21.index
     out = np.zeros((len(phase), TOTALCAPTURE_21.num_joints, 3))
-    a = amplitude[:, None]
-    for side, ph in (("Right", phase), ("Left", phase + np.pi)):
-        p = ph[:, None]
-        out[:, J(f"{side}UpLeg"), 0] = (a * (np.deg2rad(25) * np.sin(p) + np.deg2rad(5)))[:, 0]
-        # Knee flexes in the swing, just before the hip's forward peak; smooth single-peaked shape.
+    a, deg = amplitude, np.deg2rad
+    for side, p in (("Right", phase), ("Left", phase + np.pi)):
+        out[:, J(f"{side}UpLeg"), 0] = a * (deg(25) * np.sin(p) + deg(5))
+        # The knee flexes in the swing, just before the hip's forward peak (a smooth single peak).
         swing = ((1 + np.cos(p - (np.pi / 2 - 0.6))) / 2) ** 3
-        out[:, J(f"{side}Leg"), 0] = (-a * np.deg2rad(55) * swing)[:, 0]
-        out[:, J(f"{side}Foot"), 0] = (a * np.deg2rad(10) * np.sin(p - 0.5))[:, 0]
+        out[:, J(f"{side}Leg"), 0] = -a * deg(55) * swing
+        out[:, J(f"{side}Foot"), 0] = a * deg(10) * np.sin(p - 0.5)
         # Arms swing against the leg of their side.
-        out[:, J(f"{side}Arm"), 0] = (-a * np.deg2rad(20) * np.sin(p))[:, 0]
-        out[:, J(f"{side}ForeArm"), 0] = (a * np.deg2rad(10) * (1 - np.sin(p)))[:, 0]
-    out[:, J("Hips"), 2] = amplitude * np.deg2rad(6) * np.sin(phase)
-    out[:, J("Hips"), 1] = amplitude * np.deg2rad(3) * np.sin(2 * phase)
-    out[:, J("Spine1"), 2] = -amplitude * np.deg2rad(5) * np.sin(phase)
+        out[:, J(f"{side}Arm"), 0] = -a * deg(20) * np.sin(p)
+        out[:, J(f"{side}ForeArm"), 0] = a * deg(10) * (1 - np.sin(p))
+    out[:, J("Hips"), 2] = a * deg(6) * np.sin(phase)
+    out[:, J("Hips"), 1] = a * deg(3) * np.sin(2 * phase)
+    out[:, J("Spine1"), 2] = -a * deg(5) * np.sin(phase)
     return out
 
 
@@ -380,8 +380,8 @@ def capsule_endpoints(
     R_global_TxJx3x3: np.ndarray, positions_TxJx3: np.ndarray, body: Body
 ) -> tuple[np.ndarray, np.ndarray]:
     """World end points ``(T, K, 3)`` metres of the body's capsules in a posed skeleton."""
-    R = np.asarray(R_global_TxJx3x3)
-    p = np.asarray(positions_TxJx3)
+    p = check_shape("positions_TxJx3", positions_TxJx3, (None, None, 3))
+    R = check_shape("R_global_TxJx3x3", R_global_TxJx3x3, p.shape[:2] + (3, 3))
     a = p[:, body.joint_a_K] + np.einsum("tkij,kj->tki", R[:, body.joint_a_K], body.offset_a_Kx3)
     b = p[:, body.joint_b_K] + np.einsum("tkij,kj->tki", R[:, body.joint_b_K], body.offset_b_Kx3)
     return a.astype(np.float32), b.astype(np.float32)

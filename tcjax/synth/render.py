@@ -25,6 +25,7 @@ import numpy as np
 
 from tcjax import cameras
 from tcjax.cameras import Camera
+from tcjax.synth.checks import check_shape
 
 logger = logging.getLogger(__name__)
 
@@ -185,7 +186,10 @@ def capsule_boxes(
     capsule is the hull of its end spheres and lies between them. ``visible`` is False for
     capsules reaching behind the camera or too wide an angle off the axis (they are not drawn).
     """
+    a_TxKx3 = check_shape("a_TxKx3", a_TxKx3, (None, None, 3))
     T, K, _ = a_TxKx3.shape
+    b_TxKx3 = check_shape("b_TxKx3", b_TxKx3, (T, K, 3))
+    radius_K = check_shape("radius_K", radius_K, (K,))
     ends = np.concatenate([a_TxKx3, b_TxKx3], axis=1).reshape(-1, 3).astype(np.float32)
     cam32 = _float32_camera(cam)
     uv, _ = _project(cam32, ends)
@@ -283,6 +287,8 @@ def place_patches(
     """Integer placements: crop origins ``(T, 2)`` and patch origins ``(T, K, 2)`` relative to the
     crop, both (row, col). Clamping keeps every patch inside the crop and the crop inside the
     image; since each is at least as large as what it must hold, no visible pixel is lost."""
+    lo_TxKx2 = check_shape("lo_TxKx2", lo_TxKx2, (None, None, 2))
+    visible_TxK = check_shape("visible_TxK", visible_TxK, lo_TxKx2.shape[:2])
     Hc, Wc = plan.crop
     K = lo_TxKx2.shape[1]
     size_K = np.array([plan.patch_sizes[k] for k in range(K)])
@@ -439,7 +445,7 @@ def make_lighting(
 ) -> Lighting:
     """One camera's lighting: the room's ``flicker_T`` (shared by all cameras) times this camera's
     own slow exposure drift (±``exposure_sigma``), and Gaussian noise of ``noise_sigma`` levels."""
-    T = len(flicker_T)
+    T = len(check_shape("flicker_T", flicker_T, (None,)))
     t = np.arange(T) / fps
     drift = 1 + exposure_sigma * np.sin(2 * np.pi * rng.uniform(0.05, 0.5) * t + rng.uniform(0, 7))
     gain = np.round(np.asarray(flicker_T) * drift / GAIN_STEP) * GAIN_STEP
@@ -512,11 +518,11 @@ def render_camera(
 
     The last batch is padded by repeating its final frame, so every call has one static shape.
     """
+    a_TxKx3 = check_shape("a_TxKx3", a_TxKx3, (None, None, 3))
     T, K, _ = a_TxKx3.shape
-    if b_TxKx3.shape != (T, K, 3):
-        raise ValueError(f"b_TxKx3: expected shape {(T, K, 3)}, got {b_TxKx3.shape}")
-    if plate.shape != (cam.height, cam.width, 3):
-        raise ValueError(f"plate: expected shape {(cam.height, cam.width, 3)}, got {plate.shape}")
+    check_shape("b_TxKx3", b_TxKx3, (T, K, 3))
+    check_shape("plate", plate, (cam.height, cam.width, 3))
+    check_shape("lighting.gain_T", lighting.gain_T, (T,))
     rays = jnp.asarray(camera_rays(cam))
     radius = np.asarray(appearance.radius_K, np.float32)
     albedo = np.zeros((MAX_CAPSULES + 1, 3), np.float32)
