@@ -77,6 +77,9 @@ class BuildOptions:
         The paper's ≈1 cm samples full-HD mattes; 2 cm matches 240-pixel mattes (a 2 cm voxel at
         5 m is about half a pixel) and is 4 fine voxels per stored one at the defaults.
       search_voxel_m: voxel size of the coarse PVH that finds the performer (no ground truth).
+      centre_threshold: coarse occupancy a voxel needs to count towards the performer's centre.
+        Soft mattes multiply over 8 views, so a body a few pixels wide (small images) reaches
+        only a few tenths; the centroid is occupancy-weighted, so faint voxels weigh little.
       search_y_m: heights (world +y, metres; the floor is y = 0) searched for the performer; the
         horizontal search area is derived from the camera ring (``search_box``).
       matte_width: width in pixels of the working mattes (the height keeps the aspect ratio); the
@@ -95,6 +98,7 @@ class BuildOptions:
     extent_m: float = 2.4
     pvh_voxel_m: float = 0.02
     search_voxel_m: float = 0.1
+    centre_threshold: float = 0.1
     search_y_m: tuple[float, float] = (-0.1, 2.5)
     matte_width: int = 240
     matte_source: str = "auto"
@@ -121,6 +125,10 @@ class BuildOptions:
         for name in ("grid_size", "matte_width", "chunk_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
+        if not 0 < self.centre_threshold < 1:
+            raise ValueError(
+                f"centre_threshold: expected an occupancy in (0, 1), got {self.centre_threshold}"
+            )
         if not 0 < self.search_voxel_m or not self.search_y_m[0] < self.search_y_m[1]:
             raise ValueError(
                 f"search_voxel_m, search_y_m: expected a positive size and lo < hi, got "
@@ -450,7 +458,13 @@ def _centres_and_volumes(
     output, PVH volumes (B, G, G, G) uint8 ×255 around them (None for ``mattes``)."""
     centres = np.asarray(
         pvh.find_performer_centre(
-            mattes_BxCxhxw, rig, box[0], box[1], voxel_size=options.search_voxel_m, pool=1
+            mattes_BxCxhxw,
+            rig,
+            box[0],
+            box[1],
+            voxel_size=options.search_voxel_m,
+            pool=1,  # the mattes are already area-downsampled to the working size
+            threshold=options.centre_threshold,
         ),
         np.float32,
     )

@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
 import cv2
+import jax
 import numpy as np
 import pytest
 
-from tcjax import dataset, kinematics, rotations
+from tcjax import dataset, rotations
 from tcjax.cameras import make_camera, project
+from tcjax.formats import totalcapture as tc
 from tcjax.skeleton import TOTALCAPTURE_21
 
 # ----------------------------------------------------------------------------- protocol
@@ -30,16 +39,27 @@ def test_protocol_is_the_papers():
 # ----------------------------------------------------------------------------- pure helpers
 
 
+def _fk_numpy(R_local_TxJx3x3, root_Tx3, offsets_Jx3, parents):
+    """Plain FK (the conventions' recursion), as an oracle independent of tcjax.kinematics."""
+    T, J = R_local_TxJx3x3.shape[:2]
+    R_global, positions = np.zeros((T, J, 3, 3)), np.zeros((T, J, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            R_global[:, j], positions[:, j] = R_local_TxJx3x3[:, j], root_Tx3
+        else:
+            R_global[:, j] = R_global[:, p] @ R_local_TxJx3x3[:, j]
+            positions[:, j] = positions[:, p] + R_global[:, p] @ offsets_Jx3[j]
+    return R_global, positions
+
+
 def test_rest_offsets_recovers_the_skeleton_despite_an_outlier_frame():
     rng = np.random.default_rng(0)
     T, J = 7, TOTALCAPTURE_21.num_joints
-    R_local = np.asarray(rotations.axis_angle_to_matrix(rng.normal(0, 0.6, (T, J, 3))))
-    root = rng.normal(0, 1, (T, 3))
-    R_global, joints = kinematics.forward_kinematics_frames(
-        R_local, root, TOTALCAPTURE_21.offsets, TOTALCAPTURE_21.parents
+    R_local = np.asarray(rotations.axis_angle_to_matrix(rng.normal(0, 0.6, (T, J, 3))), np.float64)
+    R_global, joints = _fk_numpy(
+        R_local, rng.normal(0, 1, (T, 3)), TOTALCAPTURE_21.offsets, TOTALCAPTURE_21.parents
     )
     quat = np.asarray(rotations.matrix_to_quat_wxyz(R_global))
-    joints = np.array(joints)
     joints[3, 9] += 0.5  # a mislabelled marker in one frame
     offsets = dataset.rest_offsets(joints, quat, TOTALCAPTURE_21.parents)
     assert offsets.dtype == np.float32
@@ -157,3 +177,236 @@ def test_frame_examples_follow_the_spec(tmp_path):
     np.save(tmp_path / "imu_acc.npy", np.zeros((T + 1, 13, 3), np.float32))
     with pytest.raises(ValueError, match="imu_acc.npy: expected 3 frames, got 4"):
         list(dataset.frame_examples(built))
+
+
+# ----------------------------------------------------------------------------- on a capture
+
+REPO = Path(__file__).resolve().parents[1]
+DUMMY = REPO / "data_pipelines" / "total_capture" / "dummy_data"
+DUMMY_SPLITS = {"train": 5, "test": 10, "test_seen": 5, "test_unseen": 5}
+MATTES = dataset.BuildOptions(output="mattes")
+
+
+@pytest.fixture
+def capture(tmp_path) -> Path:
+    """A private copy of dummy_data/ (s1/rom1, s1/walking2, s4/acting3; 5 frames, 128×72)."""
+    root = tmp_path / "capture"
+    shutil.copytree(DUMMY, root)
+    return root
+
+
+def _entry(root: Path, subject: int, sequence: str) -> tc.SequenceEntry:
+    return tc.index_capture(root).get(subject, sequence)
+
+
+def _builder(data_dir: Path, config: str = "mattes", **kwargs):
+    from data_pipelines.total_capture.total_capture_dataset_builder import Builder
+
+    return Builder(data_dir=str(data_dir), config=config, num_workers=1, **kwargs)
+
+
+def _prepare(builder, manual_dir: Path) -> None:
+    import tensorflow_datasets as tfds
+
+    builder.download_and_prepare(
+        download_config=tfds.download.DownloadConfig(
+            manual_dir=str(manual_dir), compute_stats=tfds.download.ComputeStatsMode.SKIP
+        )
+    )
+
+
+def test_mattes_align_streams_and_match_the_cameras(capture, tmp_path):
+    """A stream one frame short is cut to, and counted; ground-truth trunk joints projected with
+    the example's cameras land on the foreground of the stored mattes (limbs are thinner than a
+    pixel at 128×72, so they are left out)."""
+    entry = _entry(capture, 1, "rom1")
+    imu = tc.read_xsens(entry.path("imu"))
+    tc.write_xsens(entry.path("imu"), imu.quat_wxyz_TxSx4[:4], imu.acc_TxSx3[:4])
+    entry = _entry(capture, 1, "rom1")
+
+    built = dataset.build_sequence(entry, capture / "calibration.cal", MATTES, tmp_path / "s")
+    assert built.num_frames == 4
+    report = built.report
+    assert report["stream_frames"]["imu"] == 4 and report["stream_frames"]["cam1"] == 5
+    assert report["dropped_frames"]["cam1"] == 1 and report["dropped_frames"]["imu"] == 0
+    assert report["mattes"] == "clean_plate:colour_distance"
+
+    examples = [ex for _, ex in dataset.frame_examples(built)]
+    assert [ex["frame"] for ex in examples] == [0, 1, 2, 3]
+    cams = dataset.cameras_from_example(examples[0])
+    trunk = list(TOTALCAPTURE_21.indices(
+        ["Hips", "Spine", "Spine1", "Spine2", "Spine3", "Neck", "RightShoulder", "LeftShoulder"]
+    ))  # fmt: skip
+    hits = []
+    for ex in examples:
+        assert ex["mattes"].shape == (8, 72, 128) and ex["mattes"].dtype == np.uint8
+        np.testing.assert_array_equal(ex["imu_quat_wxyz"], imu.quat_wxyz_TxSx4[ex["frame"]])
+        for c in range(8):
+            cam = jax.tree.map(lambda a, c=c: a[c], cams)
+            uv = np.asarray(project(cam, ex["joints"][trunk])[0])
+            u, v = np.round(uv).astype(int).T
+            inside = (u >= 0) & (u < 128) & (v >= 0) & (v < 72)
+            hits.extend(ex["mattes"][c, v[inside], u[inside]] > 127)
+    assert len(hits) > 100 and np.mean(hits) > 0.8
+
+
+def test_a_missing_file_is_named(capture, tmp_path):
+    (capture / "s4" / "acting3" / "s4_acting3_Xsens.sensors").unlink()
+    with pytest.raises(tc.FormatError, match=r"s4_acting3_Xsens\.sensors: file not found"):
+        dataset.build_sequence(
+            _entry(capture, 4, "acting3"), capture / "calibration.cal", MATTES, tmp_path / "s"
+        )
+
+
+def test_a_missing_clean_plate_is_named(capture, tmp_path):
+    (capture / "clean_plates" / "cam3.png").unlink()
+    with pytest.raises(tc.FormatError, match=r"cam3\.png: missing clean plate of camera 3"):
+        dataset.build_sequence(
+            _entry(capture, 1, "rom1"), capture / "calibration.cal", MATTES, tmp_path / "s"
+        )
+
+
+def test_a_corrupt_file_stops_the_build_naming_it(capture, tmp_path):
+    path = capture / "s1" / "rom1" / "gt_skel_gbl_pos.txt"
+    lines = path.read_text().splitlines()
+    lines[2] = lines[2].replace(lines[2].split()[4], "garbage", 1)
+    path.write_text("\n".join(lines) + "\n")
+    builder = _builder(tmp_path / "tfds")
+    with pytest.raises(dataset.SequenceBuildError, match=r"s1/rom1: .*gt_skel_gbl_pos\.txt:3"):
+        _prepare(builder, capture)
+    assert not (tmp_path / "tfds" / "total_capture" / "mattes" / "1.0.0").exists()
+
+
+def test_an_interrupted_build_leaves_nothing_finished_and_a_rerun_completes(
+    capture, tmp_path, monkeypatch
+):
+    data_dir = tmp_path / "tfds"
+    real = dataset.frame_examples
+
+    def interrupted(built):
+        for i, item in enumerate(real(built)):
+            if i == 2:
+                raise KeyboardInterrupt  # as Ctrl-C in the middle of writing the train split
+            yield item
+
+    monkeypatch.setattr(dataset, "frame_examples", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _prepare(_builder(data_dir), capture)
+    version_dir = data_dir / "total_capture" / "mattes"
+    assert not (version_dir / "1.0.0").exists()
+    assert not list(version_dir.glob("incomplete*"))  # tfds removed its temporary directory
+
+    monkeypatch.setattr(dataset, "frame_examples", real)
+    builder = _builder(data_dir)
+    _prepare(builder, capture)
+    assert {k: v.num_examples for k, v in builder.info.splits.items()} == DUMMY_SPLITS
+    assert sorted(p.name for p in (version_dir / "1.0.0").iterdir() if p.is_dir()) == []
+
+
+def test_worker_processes_build_what_this_process_builds(capture, tmp_path):
+    index = tc.index_capture(capture)
+    entries = [index.get(1, "rom1"), index.get(4, "acting3")]
+    labels = {dataset.sequence_label(e): 1 for e in entries}
+    stores = {
+        n: dataset.SequenceStore(
+            index.calibration, MATTES, tmp_path / f"scratch{n}", labels, num_workers=n
+        )
+        for n in (1, 2)
+    }
+    out = {}
+    for n, store in stores.items():
+        out[n] = {
+            built.label: [ex for _, ex in dataset.frame_examples(built)]
+            for built in store.iter_built(entries)
+        }
+        assert not list((tmp_path / f"scratch{n}").iterdir())  # each used once, then deleted
+        store.close()
+    assert out[1].keys() == out[2].keys() == set(labels)
+    for label, examples in out[1].items():
+        for a, b in zip(examples, out[2][label], strict=True):
+            assert a.keys() == b.keys()
+            for key in a:
+                np.testing.assert_array_equal(a[key], b[key], err_msg=f"{label} {key}")
+    assert stores[2].reports == stores[1].reports
+
+
+_TF_FREE = r"""
+import importlib.machinery, json, sys
+
+class HideTensorFlow:
+    # As if TensorFlow were not installed: find_spec finds nothing, so `import tensorflow` fails
+    # with ModuleNotFoundError. (Setting sys.modules["tensorflow"] = None would not do: tfds 4.9.10
+    # reads `"tensorflow" in sys.modules` as "TensorFlow is loaded" and then fails on import.)
+    def __init__(self, finder):
+        self.finder = finder
+    def find_spec(self, name, path=None, target=None):
+        if name == "tensorflow" or name.startswith("tensorflow."):
+            return None
+        find = getattr(self.finder, "find_spec", None)
+        return find(name, path, target) if find else None
+    def invalidate_caches(self):
+        getattr(self.finder, "invalidate_caches", lambda: None)()
+
+sys.meta_path[:] = [HideTensorFlow(f) for f in sys.meta_path]
+try:
+    import tensorflow  # noqa: F401
+    raise SystemExit("tensorflow is still importable")
+except ModuleNotFoundError:
+    pass
+
+import numpy as np
+import tensorflow_datasets as tfds
+from data_pipelines.total_capture.total_capture_dataset_builder import Builder
+
+manual_dir, data_dir = sys.argv[1], sys.argv[2]
+Builder(data_dir=data_dir, config="pvh", file_format="array_record", num_workers=1
+        ).download_and_prepare(download_config=tfds.download.DownloadConfig(manual_dir=manual_dir))
+sources = tfds.data_source("total_capture/pvh", data_dir=data_dir)
+hips, spine = 0, 2
+out = {"lengths": {k: len(v) for k, v in sources.items()}, "frames": []}
+for i in range(len(sources["test"])):
+    ex = sources["test"][i]
+    idx = np.rint((ex["joints"][spine] - ex["volume_centre"]) / ex["volume_voxel_size"] + 14.5)
+    idx = np.clip(idx.astype(int), 0, 29)
+    out["frames"].append({
+        "key": [ex["subject"], ex["sequence"].decode(), ex["frame"]],
+        "centre_to_hips_m": float(np.linalg.norm(ex["volume_centre"] - ex["joints"][hips])),
+        "volume_at_spine": int(ex["volume"][tuple(idx)]),
+        "volume_p99": float(np.percentile(ex["volume"], 99)),
+        "volume_occupied": float((ex["volume"] > 0).mean()),
+    })
+out["example"] = {k: [list(np.shape(v)), type(v).__name__ if np.isscalar(v) or isinstance(v, bytes)
+                      else str(v.dtype)] for k, v in sources["train"][0].items()}
+out["skipped"] = tfds.builder("total_capture/pvh", data_dir=data_dir).info.metadata[
+    "skipped_sequences"]
+out["tensorflow_loaded"] = "tensorflow" in sys.modules
+print(json.dumps(out))
+"""
+
+
+def test_builds_and_reads_without_tensorflow(capture, tmp_path):
+    """array_record build and tfds.data_source read in a process where TensorFlow cannot be
+    imported; the volumes hold the performer around a centre found without ground truth."""
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    run = subprocess.run(
+        [sys.executable, "-c", _TF_FREE, str(capture), str(tmp_path / "tfds")],
+        capture_output=True, text=True, env=env, cwd=REPO, timeout=600,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["tensorflow_loaded"] is False
+    assert out["lengths"] == DUMMY_SPLITS
+    spec = dataset.example_spec(dataset.BuildOptions())
+    for key, (shape, dtype) in spec.items():
+        got_shape, got_type = out["example"][key]
+        assert tuple(got_shape) == shape, key
+        assert got_type in (dtype.name, "int", "float"), (key, got_type)
+    assert out["example"]["sequence"] == [[], "bytes"]
+    assert "s2/walking2" in out["skipped"]["test_seen"] and "s5/acting3" in out["skipped"]["test"]
+    frames = out["frames"]
+    assert sorted(f["key"][0] for f in frames) == [1] * 5 + [4] * 5
+    assert max(f["centre_to_hips_m"] for f in frames) < 0.3
+    # Soft mattes a few pixels wide multiply to faint occupancy, but it is the body's: the voxel at
+    # the spine is brighter than 99 % of the cube, and most of the cube is empty.
+    assert np.mean([f["volume_at_spine"] > f["volume_p99"] for f in frames]) > 0.8
+    assert max(f["volume_occupied"] for f in frames) < 0.1

@@ -1,9 +1,9 @@
 """total_capture dataset: the tfds harness on dummy_data/.
 
 dummy_data/ is a synthetic capture in TotalCapture's layout, pruned to three sequences (s1/rom1 for
-train, s1/walking2 for test and test_seen, s4/acting3 for test and test_unseen) of 5 frames:
+train, s1/walking2 for test and test_seen, s4/acting3 for test and test_unseen) of 5 frames, 128×72:
 
-    python -m tcjax.synth --out /tmp/dummy --subjects 4 --frames 5 --width 96 --height 54 \
+    python -m tcjax.synth --out /tmp/dummy --subjects 4 --frames 5 --width 128 --height 72 \
         --sequences rom1,walking2,acting3
     then keep calibration.cal, clean_plates/, s1/rom1, s1/walking2 and s4/acting3.
 """
