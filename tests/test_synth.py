@@ -231,6 +231,7 @@ def test_motion_within_limits_and_smooth(motions):
         assert np.abs(np.diff(a, axis=0)).max() < np.deg2rad(10), seq
         assert np.abs(np.diff(a, 2, axis=0)).max() < np.deg2rad(1.5), seq
         assert np.abs(np.diff(m.heading_T, 2)).max() < np.deg2rad(1.5), seq
+        assert np.abs(np.diff(m.heading_T)).max() * 60 < np.deg2rad(300), seq  # turn rate
         speed = np.linalg.norm(np.diff(m.root_xz_Tx2, axis=0), axis=-1) * 60
         assert speed.max() < 2.0, seq
         assert np.abs(m.root_xz_Tx2).max() < motion.CAPTURE_HALF_EXTENT_M - 0.15, seq
@@ -264,6 +265,8 @@ def test_feet_on_the_floor(motions):
         assert np.abs(lowest.min(axis=1)).max() < 0.03, seq
         body_low = np.minimum(a[..., 1], b[..., 1]) - subject.body.radius_K
         assert body_low.min() > -0.05, seq
+        # The whole body stays in the ~4 x 4 m capture area.
+        assert np.abs(pose.positions_TxJx3[..., [0, 2]]).max() < motion.CAPTURE_HALF_EXTENT_M, seq
 
 
 @jax.jit

@@ -116,9 +116,9 @@ class Family:
 
 FAMILIES: dict[str, Family] = {
     "rom": Family((0.0, 0.0), True, 0.0, 0.04, (0.1, 0.3), 0.0),
-    "walking": Family((0.6, 1.6), False, 0.9, 0.08, (0.1, 0.5), 0.0),
+    "walking": Family((0.6, 1.5), False, 0.9, 0.08, (0.1, 0.5), 0.0),
     "acting": Family((0.0, 0.8), False, 1.0, 0.3, (0.1, 0.7), 0.6),
-    "freestyle": Family((0.0, 1.7), False, 2.0, 0.6, (0.2, 1.0), 0.0),
+    "freestyle": Family((0.0, 1.5), False, 2.0, 0.6, (0.2, 1.0), 0.0),
 }
 
 # ROM takes: which (joint, axis) pairs each take sweeps through their range, in order. Legs go
@@ -143,6 +143,8 @@ CAPTURE_HALF_EXTENT_M = 2.0
 """The capture area is the square |x|, |z| <= this (metres); roots are steered to stay well
 inside it (``_STEER_RADIUS_M``), so that limbs stay in it too."""
 _STEER_RADIUS_M = 1.1
+_STEER_LOOKAHEAD_S = 1.2
+_STEER_GAIN = 2.0  # rad/s
 _SOFT_MARGIN_RAD = np.deg2rad(5.0)
 _FLOOR_SMOOTHING_S = 0.05  # the floor contact (lowest foot point) is smoothed over this time
 
@@ -298,7 +300,8 @@ def _gesture_layer(rng: np.random.Generator, num_frames: int, fps: float, rate: 
 
 def _path(rng: np.random.Generator, family: Family, num_frames: int, fps: float):
     """Speed (T,), heading (T,), root x, z (T, 2) and gait phase (T,) of a walk that wanders with
-    a smooth random speed and turn rate and is steered back inside ``_STEER_RADIUS_M``."""
+    a smooth random speed and turn rate, steered back towards the centre whenever the point it
+    is heading for (``_STEER_LOOKAHEAD_S`` ahead) lies beyond ``_STEER_RADIUS_M``."""
     s = smooth_signals(rng, num_frames, fps, (0.05, 0.35), 2)
     lo, hi = family.speed_mps
     speed = lo + (hi - lo) * ((1 + s[:, 0]) / 2) ** 2 if hi > 0 else np.zeros(num_frames)
@@ -310,12 +313,13 @@ def _path(rng: np.random.Generator, family: Family, num_frames: int, fps: float)
     dt = 1.0 / fps
     for i in range(1, num_frames):
         p, h = xz[i - 1], heading[i - 1]
-        # Steer towards the centre beyond the radius; sin + (1 - cos) keeps turning even when the
-        # centre is straight behind, and is smooth in position and heading.
-        diff = np.arctan2(-p[0], -p[1]) - h
-        outside = np.clip((np.hypot(*p) - _STEER_RADIUS_M) / 0.4, 0.0, 1.0)
-        steer = 4.0 * outside**2 * (3 - 2 * outside) * (np.sin(diff) + 0.5 * (1 - np.cos(diff)))
-        heading[i] = h + dt * (turn[i - 1] + steer)
+        ahead = p + _STEER_LOOKAHEAD_S * max(speed[i - 1], 0.3) * np.array([np.sin(h), np.cos(h)])
+        # Turn towards the centre; sin + (1 - cos) keeps turning even when the centre is straight
+        # behind, and the whole law is smooth in position and heading.
+        diff = np.arctan2(-ahead[0], -ahead[1]) - h
+        outside = np.clip((np.hypot(*ahead) - _STEER_RADIUS_M) / 0.5, 0.0, 1.0)
+        steer = outside**2 * (3 - 2 * outside) * (np.sin(diff) + 0.5 * (1 - np.cos(diff)))
+        heading[i] = h + dt * (turn[i - 1] + _STEER_GAIN * steer)
         xz[i] = p + dt * speed[i - 1] * np.array([np.sin(heading[i]), np.cos(heading[i])])
     stride_hz = 0.45 + 0.33 * speed
     phase = rng.uniform(0, 2 * np.pi) + 2 * np.pi * np.cumsum(stride_hz) * dt
