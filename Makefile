@@ -5,7 +5,19 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 TORCH_VENV ?= .venv-torch
 
-.PHONY: install test lint bench
+.PHONY: install test lint bench synth dataset train sweep eval demo
+
+# The pipeline's places. DATA is a TotalCapture root: the synthetic one by default, or a real
+# download (`make dataset DATA=/path/to/TotalCapture`).
+SYNTH_DIR  ?= data/synth
+SYNTH_ARGS ?= --subjects 5 --frames 200 --width 480 --height 270 --seed 0
+DATA       ?= $(SYNTH_DIR)
+TFDS_DIR   ?= data/tfds
+CONFIG     ?= experiments/demo.py
+EXPERIMENT := $(basename $(notdir $(firstword $(subst :, ,$(CONFIG)))))
+WORKDIR    ?= work/$(EXPERIMENT)
+RESULTS    ?= results/$(EXPERIMENT)
+ARGS       ?=
 
 install: $(STAMP)
 
@@ -31,3 +43,44 @@ $(TORCH_VENV)/.installed-stamp:
 bench: $(STAMP) $(TORCH_VENV)/.installed-stamp
 	$(PY) -m benchmarks.pvh_bench
 	$(PY) -m benchmarks.convnet_bench
+
+# --- the pipeline: capture → tfds dataset → training → evaluation ------------------------------
+# Each step leaves a stamp, so a rerun redoes only what its inputs changed.
+SYNTH_STAMP   := $(SYNTH_DIR)/.complete
+DATASET_STAMP := $(TFDS_DIR)/.complete-$(subst /,_,$(DATA))
+TRAIN_STAMP   := $(WORKDIR)/.complete
+EVAL_STAMP    := $(RESULTS)/metrics.json
+
+ifeq ($(DATA),$(SYNTH_DIR))
+DATA_DEP := $(SYNTH_STAMP)
+endif
+
+synth: $(SYNTH_STAMP)
+$(SYNTH_STAMP): $(STAMP) $(wildcard tcjax/synth/*.py) tcjax/formats/totalcapture.py
+	$(PY) -m tcjax.synth --out $(SYNTH_DIR) $(SYNTH_ARGS)
+	touch $@
+
+dataset: $(DATASET_STAMP)
+$(DATASET_STAMP): $(STAMP) $(DATA_DEP) tcjax/dataset.py tcjax/pvh.py tcjax/matting.py \
+		data_pipelines/total_capture/total_capture_dataset_builder.py
+	$(PY) -m data_pipelines.total_capture --manual_dir $(DATA) --data_dir $(TFDS_DIR) \
+		--config pvh --overwrite
+	touch $@
+
+train: $(TRAIN_STAMP)
+$(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG)))
+	$(PY) -m tcjax.main --config=$(CONFIG) --workdir=$(WORKDIR) \
+		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
+	touch $@
+
+sweep: $(DATASET_STAMP)
+	$(PY) -m tcjax.sweep --config=$(CONFIG) --workdir=$(WORKDIR)_sweep -- \
+		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
+
+eval: $(EVAL_STAMP)
+	@cat $(RESULTS)/evaluation.md
+$(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/report.py
+	$(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) --capture=$(DATA) \
+		--config=$(CONFIG) --data_dir=$(TFDS_DIR)
+
+demo: eval
