@@ -28,6 +28,8 @@ import multiprocessing
 import os
 import queue
 import shutil
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -619,11 +621,20 @@ class SequenceBuildError(RuntimeError):
 _PROGRESS: Any = None  # a worker's queue of finished frame counts (set by _init_worker)
 
 
-def _init_worker(progress: Any) -> None:
-    """Worker setup: report progress through ``progress``; one thread each for OpenCV, and no
-    GPU memory preallocation (the workers share one device where there is one)."""
+def _exit_with_parent(parent: int) -> None:
+    # A build killed outright (SIGKILL) cannot stop its workers, busy or idle; they stop here.
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
+
+
+def _init_worker(progress: Any, parent: int) -> None:
+    """Worker setup: report progress through ``progress``, exit when ``parent`` (the pid that
+    started the pool; it may already be gone) dies; one thread for OpenCV, and no GPU memory
+    preallocation (the workers share one device where there is one)."""
     global _PROGRESS
     _PROGRESS = progress
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     cv2.setNumThreads(1)
 
@@ -742,7 +753,7 @@ class SequenceStore:
         ctx = multiprocessing.get_context("spawn")
         progress = ctx.Queue()
         pool = concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_init_worker, initargs=(progress,)
+            workers, mp_context=ctx, initializer=_init_worker, initargs=(progress, os.getpid())
         )
         waiting = list(todo)
         pending: set[concurrent.futures.Future] = set()
