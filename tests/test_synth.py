@@ -284,8 +284,8 @@ def _ray_cast_all(rays_3xHxW, a_cam_TxKx3, b_cam_TxKx3, radius_K, light):
     )
 
 
-def _capture_plan_and_takes():
-    """The plan write_capture made for CONFIG, and its takes' capsule end points."""
+def _capture_takes():
+    """The takes of CONFIG as write_capture poses them: (subject, a_TxKx3, b_TxKx3) each."""
     subjects = make_subjects(CONFIG.subjects, CONFIG.seed)
     takes = []
     for subject, seq in itertools.product(subjects, SEQS):
@@ -307,7 +307,7 @@ def test_patches_hold_every_pixel_of_their_capsule():
     """Tight plan (sizes not rounded up): each capsule's pixels, found by casting every ray of
     the image, lie inside its patch and inside the body crop."""
     rig = make_rig(160, 90, rng=seeding.stream(3, seeding.RIG))
-    takes = _capture_plan_and_takes()
+    takes = _capture_takes()
     plan = render.plan_render(rig, [(a, b, s.body.radius_K) for s, a, b in takes], multiple=1)
     size = plan.patch_sizes
     checked = 0
@@ -329,7 +329,7 @@ def test_rendered_body_is_the_nearest_capsule_everywhere():
     """The renderer (patches, crop, z-buffer) against a brute-force cast of every capsule through
     every pixel: same silhouette, and each pixel shows the nearest capsule (occlusion)."""
     rig = make_rig(160, 90, rng=seeding.stream(3, seeding.RIG))
-    takes = _capture_plan_and_takes()
+    takes = _capture_takes()
     plan = render.plan_render(rig, [(a, b, s.body.radius_K) for s, a, b in takes])
     subject, a, b = takes[1]
     K = a.shape[1]

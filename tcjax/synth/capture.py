@@ -84,7 +84,7 @@ class SynthConfig:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class _Task:
+class SequenceTask:
     """Everything one worker needs to write one (subject, sequence); plain picklable values."""
 
     out: Path
@@ -129,7 +129,7 @@ def _appearance(subject: Subject) -> render.BodyAppearance:
     )
 
 
-def _write_imus(task: _Task, paths: tc.SequencePaths) -> None:
+def _write_imus(task: SequenceTask, paths: tc.SequencePaths) -> None:
     cfg, subject = task.config, task.subject
     ids = (subject.number, sequence_index(task.sequence))
     rig = imu_sim.make_imu_rig(subject, seeding.stream(cfg.seed, seeding.IMU_RIG, subject.number))
@@ -151,7 +151,7 @@ def _write_imus(task: _Task, paths: tc.SequencePaths) -> None:
     tc.write_imu_calibration(paths.calib_imu_ref, q_ref)
 
 
-def _write_videos(task: _Task, paths: tc.SequencePaths) -> None:
+def _write_videos(task: SequenceTask, paths: tc.SequencePaths) -> None:
     cfg, subject = task.config, task.subject
     ids = (subject.number, sequence_index(task.sequence))
     a, b = capsule_endpoints(task.pose.R_global_TxJx3x3, task.pose.positions_TxJx3, subject.body)
@@ -175,7 +175,7 @@ def _write_videos(task: _Task, paths: tc.SequencePaths) -> None:
         tc.write_video(paths.videos[c], frames, cfg.fps)
 
 
-def write_sequence(task: _Task) -> SequenceReport:
+def write_sequence(task: SequenceTask) -> SequenceReport:
     """Writes one (subject, sequence) directory; returns what it wrote."""
     start = time.perf_counter()
     cfg, subject = task.config, task.subject
@@ -199,7 +199,7 @@ def _init_worker() -> None:
     cv2.setNumThreads(1)
 
 
-def _run(tasks: Sequence[_Task], workers: int, progress: bool) -> list[SequenceReport]:
+def _run(tasks: Sequence[SequenceTask], workers: int, progress: bool) -> list[SequenceReport]:
     bar = tqdm(total=len(tasks), unit="seq", desc="synth", disable=not progress)
     reports = []
     try:
@@ -260,7 +260,7 @@ def write_capture(
     ]
     plan = render.plan_render(rig, endpoints)
     tasks = [
-        _Task(out, cfg, s, q, poses[(s.number, q)], tuple(rig), plates, plan)
+        SequenceTask(out, cfg, s, q, poses[(s.number, q)], tuple(rig), plates, plan)
         for s in subjects
         for q in sequences
     ]

@@ -308,7 +308,14 @@ def _dot(u, v):
     return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
 
 
-def capsule_keys(rd, a, b, r, light, capsule_id):
+def capsule_keys(
+    rd: tuple[jax.Array, jax.Array, jax.Array],
+    a: jax.Array,
+    b: jax.Array,
+    r: jax.Array,
+    light: jax.Array,
+    capsule_id: jax.Array | int,
+) -> jax.Array:
     """Packed z-buffer keys of rays ``rd`` (3 planes (S, S), unit, from the camera centre) against
     one capsule ``a``–``b`` (camera frame, metres) of radius ``r``; EMPTY where they miss.
 
@@ -385,20 +392,20 @@ def _render_view(rays, R, t, light_world, albedo, radius, plan, a, b, crop, patc
 
 @functools.partial(jax.jit, static_argnames=("plan",))
 def render_body_crops(
-    rays_3xHxW,
-    R,
-    t,
-    light_world,
-    albedo_32x3,
-    radius_K,
-    a_BxKx3,
-    b_BxKx3,
-    crop_Bx2,
-    patch_BxKx2,
-    visible_BxK,
-    gain_B,
+    rays_3xHxW: jax.Array,
+    R: jax.Array,
+    t: jax.Array,
+    light_world: jax.Array,
+    albedo_32x3: jax.Array,
+    radius_K: jax.Array,
+    a_BxKx3: jax.Array,
+    b_BxKx3: jax.Array,
+    crop_Bx2: jax.Array,
+    patch_BxKx2: jax.Array,
+    visible_BxK: jax.Array,
+    gain_B: jax.Array,
     plan: RenderPlan,
-):
+) -> tuple[jax.Array, jax.Array]:
     """The body in B views of one camera: colours (B, Hc, Wc, 3) uint8 BGR and masks (B, Hc, Wc)
     uint8, each at its crop origin ``crop_Bx2`` (row, col). Capsule end points are world metres;
     ``albedo_32x3`` (float32 BGR 0..255) is indexed by capsule id (row 31 unused); colours are
