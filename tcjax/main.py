@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 
 from absl import app, flags
+from absl import logging as absl_logging
 from ml_collections import config_flags
 
 from tcjax import train
@@ -27,12 +28,14 @@ flags.mark_flags_as_required(["config", "workdir"])
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         raise app.UsageError(f"unexpected arguments: {argv[1:]}")
-    logging.getLogger().setLevel(logging.INFO)
+    # Orbax and grain log every save and read at INFO; keep ours, quieten theirs.
+    absl_logging.set_verbosity(absl_logging.WARNING)
+    logging.getLogger("tcjax").setLevel(logging.INFO)
     config = _CONFIG.value
     if _STAGES.value is not None:
         config.stages = _STAGES.value
     summary = train.train_and_evaluate(config, _WORKDIR.value)
-    logging.info("validation MPJPE per stage (mm): %s",
+    logging.getLogger("tcjax.main").info("validation MPJPE per run (mm): %s",
                  {name: s["val_mpjpe_mm"] for name, s in summary["stages"].items()})
 
 

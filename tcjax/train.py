@@ -61,6 +61,7 @@ Batch = Mapping[str, jax.Array]
 PredictFn = Callable[[nnx.Module, Batch, jax.Array | None], jax.Array]
 
 STAGES = ("pvh", "lstm", "fusion")
+logger = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -293,6 +294,8 @@ def fit(
         latest = checkpoints.latest_step()
         if latest is None or latest < cfg.num_steps:
             _train(task, data, cfg, directory, keys, mesh, checkpoints, latest)
+        else:
+            logger.info("%s: trained to step %d already; skipped", task.name, latest)
         return {"best_step": checkpoints.best_step(), "val_mpjpe_mm": checkpoints.best_metric()}
     finally:
         checkpoints.close()
@@ -321,7 +324,7 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
     if latest is None:
         state = trainer.init(init_key)
     else:
-        logging.info("%s: resuming from step %d", task.name, latest)
+        logger.info("%s: resuming from step %d", task.name, latest)
         state = checkpoints.restore(latest, abstract_state(trainer), iterator)
     log = MetricsLog(directory)
 
