@@ -10,9 +10,10 @@ so a 30³ grid that follows the performer sees the same targets wherever the per
 
 Caches. The temporal and fusion stages train on per-frame estimates, not on volumes. One pass
 over a split stores its index (subject, sequence, frame), ground truth, volume centres and raw IMU
-readings as ``.npy`` files in a cache directory; later stages add one ``(N, J, 3)`` world-metre
-array per stream (``pvh``, ``imu``, ``pvh_tsp``, …). :class:`FrameArrays` memory-maps them so
-grain worker processes share them instead of receiving copies.
+readings as ``.npy`` files in a cache directory (:func:`cache_frames`); each stream's estimates
+are one more ``(N, J, 3)`` world-metre ``.npy`` (the IMU solve beside the cache, the networks'
+in their run's directory). :class:`NpyArray` memory-maps them, so grain worker processes open
+the same files instead of receiving copies.
 
 Windows. :func:`window_rows` gives, for every frame, the rows of the ``look_back`` frames ending at
 it, never crossing a segment (a sequence, or its held-out part). A frame closer than ``look_back``
@@ -36,47 +37,40 @@ import numpy as np
 
 from tcjax import rotations
 
-NUM_IMUS = 13
+# The keys tcjax.input reads; their shapes and dtypes are tcjax.dataset.example_spec's (the code's
+# copy of docs/conventions.md), checked by kind because tfds returns scalars as Python numbers.
+_READ_KEYS = (
+    "subject", "frame", "num_frames", "volume_centre", "volume_extent", "imu_quat_wxyz",
+    "imu_bone_wxyz", "imu_ref_wxyz", "joints", "bone_offsets",
+)
 
-# The keys tcjax.input reads from a dataset example: trailing shape (None = any size), dtype.
-_EXAMPLE_SPEC: dict[str, tuple[tuple[int | None, ...], Any]] = {
-    "subject": ((), np.integer),
-    "frame": ((), np.integer),
-    "num_frames": ((), np.integer),
-    "volume_centre": ((3,), np.floating),
-    "volume_extent": ((), np.floating),
-    "imu_quat_wxyz": ((NUM_IMUS, 4), np.floating),
-    "imu_bone_wxyz": ((NUM_IMUS, 4), np.floating),
-    "imu_ref_wxyz": ((NUM_IMUS, 4), np.floating),
-    "joints": ((None, 3), np.floating),
-    "bone_offsets": ((None, 3), np.floating),
-}
+
+@functools.cache
+def _spec(volume_size: int) -> dict[str, tuple[tuple[int | None, ...], np.dtype]]:
+    from tcjax import dataset  # deferred: the builder's module imports OpenCV
+
+    return dataset.example_spec(dataset.BuildOptions(output="pvh", grid_size=volume_size))
 
 
 def check_example(example: Mapping[str, Any], *, with_volume: bool = True) -> None:
-    """Raises ValueError naming the key, expected and actual shape/dtype of a malformed example."""
-    spec = dict(_EXAMPLE_SPEC)
-    if with_volume:
-        spec["volume"] = ((None, None, None), np.uint8)
-    for key, (shape, kind) in spec.items():
+    """Raises ValueError naming the key, expected and actual shape/dtype of a malformed example.
+
+    Checks the keys tcjax.input reads (and ``volume`` when ``with_volume``) against the dataset's
+    spec: shapes exactly, dtypes by kind (integer, floating).
+    """
+    volume_size = np.shape(example["volume"])[0] if "volume" in example else 30
+    spec = _spec(volume_size)
+    for key in (*_READ_KEYS, "sequence", *(("volume",) if with_volume else ())):
         if key not in example:
             raise ValueError(f"example: missing key {key!r}; has {sorted(example)}")
+        if key == "sequence":
+            continue
+        shape, dtype = spec[key]
         value = np.asarray(example[key])
-        ok_shape = value.ndim == len(shape) and all(
-            want is None or want == got for want, got in zip(shape, value.shape, strict=True)
-        )
-        if not ok_shape or not np.issubdtype(value.dtype, kind):
-            raise ValueError(
-                f"example[{key!r}]: expected shape {shape} of {kind.__name__}, "
-                f"got {value.shape} {value.dtype}"
-            )
-    if "sequence" not in example:
-        raise ValueError(f"example: missing key 'sequence'; has {sorted(example)}")
-    if np.asarray(example["joints"]).shape != np.asarray(example["bone_offsets"]).shape:
-        raise ValueError(
-            "example: 'joints' and 'bone_offsets' must have one row per joint, got "
-            f"{np.asarray(example['joints']).shape} and {np.asarray(example['bone_offsets']).shape}"
-        )
+        kind = np.uint8 if dtype == np.uint8 else np.integer if dtype.kind == "i" else np.floating
+        if value.shape != shape or not np.issubdtype(value.dtype, kind):
+            raise ValueError(f"example[{key!r}]: expected shape {shape} of {dtype}, "
+                             f"got {value.shape} {value.dtype}")
 
 
 def _as_str(value: Any) -> str:

@@ -1,10 +1,12 @@
 """A small in-memory stand-in for the tfds data source: random but self-consistent examples.
 
-Every example has the keys of docs/conventions.md ("The dataset example"). The performer walks a
-straight line while turning; the skeleton holds its rest pose (all local rotations identity) under
-the turning root, so ground-truth positions, joint orientations and IMU readings (identity
-calibration: each IMU reads its bone's global orientation) agree, and the volume lights the voxels
-at the joints. Rows are shuffled, as tfds shuffles, so readers cannot rely on order.
+Every example has exactly the keys, shapes and dtypes of docs/conventions.md ("The dataset
+example", ``tcjax.dataset.example_spec``); the cameras are placeholders nothing here reads.
+The performer walks a straight line while turning; the skeleton holds its rest pose (all local
+rotations identity) under the turning root, so ground-truth positions, joint orientations and IMU
+readings (identity calibration: each IMU reads its bone's global orientation) agree, and the
+volume lights the voxels at the joints. Rows are shuffled, as tfds shuffles, so readers cannot
+rely on order.
 """
 
 from __future__ import annotations
@@ -83,5 +85,10 @@ class FakeCapture:
             "joints": joints.astype(np.float32),
             "joint_quat_wxyz": np.tile(q_root, (TOTALCAPTURE_21.num_joints, 1)),
             "bone_offsets": TOTALCAPTURE_21.offsets.astype(np.float32),
-            "cameras": np.zeros((8, 13), np.float32),
+            "volume_voxel_size": np.float32(EXTENT / VOLUME_SIZE),
+            "camera_intrinsics": np.tile(np.float32([500, 500, 240, 135]), (8, 1)),
+            "camera_dist": np.zeros((8, 5), np.float32),
+            "camera_R": np.tile(np.eye(3, dtype=np.float32), (8, 1, 1)),
+            "camera_t": np.zeros((8, 3), np.float32),
+            "camera_image_hw": np.int32([270, 480]),
         }

@@ -101,6 +101,16 @@ def test_window_source_is_relative_to_the_last_frame_centre(cached, tmp_path):
         tcinput.WindowSource(frames, [tcinput.NpyArray(tmp_path / "short.npy")], rows)
 
 
+def test_the_fake_capture_keeps_to_the_dataset_spec():
+    from tcjax import dataset
+
+    spec = dataset.example_spec(dataset.BuildOptions(output="pvh"))
+    example = FakeCapture(num_frames=2)[0]
+    assert set(example) == set(spec) | {"sequence"}
+    for key, (shape, dtype) in spec.items():
+        assert (np.shape(example[key]), np.asarray(example[key]).dtype) == (shape, dtype), key
+
+
 def test_check_example_names_the_bad_key():
     example = FakeCapture(num_frames=2)[0]
     tcinput.check_example(example)
