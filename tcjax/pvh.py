@@ -24,19 +24,27 @@ Definition (the NumPy oracle ``tests/oracles/pvh_numpy.py`` implements exactly t
 
 Fast path (``method="sparse"``, the default) — exact up to one documented approximation:
   The fine grid is cut into 16³ blocks, those into 4³ sub-blocks. For every (block, view), interval
-  arithmetic on the projection (``cameras.box_pixel_bounds``) and a min/max pyramid of the matte
-  bound the view's factor over the block: a view whose bounds coincide is CONSTANT there (the matte
-  is flat over the block's footprint, or the block is wholly outside the view). A block whose views
-  are all constant has a known occupancy and enters the output through the column sums of ``A``;
-  the others are refined to sub-blocks, and only the (sub-block, view) pairs that are still not
-  constant are sampled voxel by voxel. The approximation: a (sub-)block whose occupancy is certainly
-  ``≤ skip_below`` (default 1e-6 = eps) while not known is read as 0, so the output differs from the
-  definition by at most ``skip_below`` (weights are a mean), plus float32 rounding (~1e-6). Work is
-  chunked in ``lax.while_loop``s with static shapes, so memory is bounded whatever the scene, and a
-  scene with no flat regions (noisy soft mattes) degrades to the dense cost, never to a wrong value.
+  arithmetic on the projection (``cameras.box_pixel_bounds``) gives a pixel rectangle holding every
+  bilinear tap of the block's voxel centres, and summed-area tables of per-cell counts (8×8-pixel
+  cells) of "matte > eps" and "matte < 1" say whether the matte is ≤ eps (factor exactly log eps)
+  or ≥ 1 (factor exactly 0) over all of it: the view is then CONSTANT on the block, as it is on a
+  block it does not see at all (the outside policy). A block whose views are all constant has a
+  known occupancy and enters the output through the column sums of ``A``; the others are refined
+  to sub-blocks, and only the (sub-block, view) pairs that are still not constant are sampled voxel
+  by voxel, by the definition above. The one approximation: a (sub-)block whose occupancy is
+  certainly ``≤ skip_below`` (default 1e-6 = eps, i.e. some view is ≤ eps under all of it) while
+  not known is read as 0, so the output differs from the definition by at most ``skip_below``
+  (weights are a mean) plus float32 rounding (~1e-6; 1.0e-6 measured at the benchmark's scale).
+  Work is chunked in ``lax.while_loop``s with static shapes, so memory is bounded whatever the
+  scene; mattes with no exact 0/1 regions (raw soft mattes) degrade towards the dense cost, never
+  to a wrong value.
 ``method="dense"`` evaluates every voxel (in x-slabs) and is the jit reference of the definition.
 
-NaN in a matte propagates to the output where it is read (bounds with NaN are never flat).
+NaN in a matte propagates to the output where it is read (a NaN pixel never counts as flat).
+
+XLA:CPU notes (jax 0.10), each measured on this code: reductions over a leading axis, tiny
+(N, 3) @ (3, 3) dots, log-step scans and gathers whose index math is fused in were each 5-50×
+slower than the forms used here (unrolled sums, written-out products, loop-carried taps).
 """
 
 from __future__ import annotations
@@ -61,7 +69,7 @@ OUTSIDE_POLICIES = ("unknown", "empty")
 
 _BLOCK = 16  # coarse block edge, fine voxels
 _SUB = 4  # sub-block edge, fine voxels (_BLOCK // _SUB sub-blocks per axis)
-_CELL_BITS = 2
+_CELL_BITS = 3
 _CELL = 2**_CELL_BITS  # pixels per side of the cells whose counts bound a block's footprint
 # Safety margins of the block classification against float32 rounding of the per-voxel path:
 # a block is "wholly inside" a view only with this much room (pixels / metres).
@@ -208,21 +216,31 @@ def _view_log_factor(
 def _log_occupancy(
     mattes_CxHxW: jax.Array, cameras: cm.Camera, X_Nx3: jax.Array, outside_log: float, eps: float
 ) -> tuple[jax.Array, jax.Array]:
-    """Σ over views of log factors (N,) and the number of views that see each point (N,)."""
+    """Σ over views of log factors (N,) and the number of views that see each point (N,).
+
+    A loop over views, software-pipelined: the taps of view c+1 are computed while view c is
+    read, so XLA keeps them in the loop carry. Fused into the four gathers instead, the projection
+    ran once per tap; and a vmap over views summed by a reduction over the leading axis, which
+    XLA:CPU (jax 0.10) does some 20× slower than a running sum.
+    """
     C, H, W = mattes_CxHxW.shape
     flat = mattes_CxHxW.reshape(-1)
-    bases = jnp.arange(C, dtype=jnp.int32) * (H * W)
-    view = functools.partial(_view_log_factor, outside_log=outside_log, eps=eps)
-    logs, sees = jax.vmap(view, (0, None, 0, None))(cameras, flat, bases, X_Nx3)
-    return _sum_views(logs), _sum_views(sees.astype(jnp.int32))
 
+    def taps_of(c):
+        cam = jax.tree.map(lambda a: a[c], cameras)
+        return _view_taps(cam, c * (H * W), X_Nx3)
 
-def _sum_views(x_CxN: jax.Array) -> jax.Array:
-    """Sum over the (small, static) leading view axis, unrolled.
+    def step(c, carry):
+        total, seen, taps = carry
+        upcoming = taps_of(jnp.minimum(c + 1, C - 1))
+        total = total + _blend_log(flat, taps, W, outside_log, eps)
+        return total, seen + taps.sees.astype(jnp.int32), upcoming
 
-    XLA:CPU (jax 0.10) reduces over a leading axis some 20× slower than it adds rows one by one.
-    """
-    return functools.reduce(jnp.add, [x_CxN[c] for c in range(x_CxN.shape[0])])
+    zeros = jnp.zeros(X_Nx3.shape[0], jnp.float32)
+    total, seen, _ = lax.fori_loop(
+        0, C, step, (zeros, zeros.astype(jnp.int32), taps_of(jnp.int32(0)))
+    )
+    return total, seen
 
 
 def occupancy_at_points(
@@ -311,16 +329,18 @@ def _flat_tables(mattes_CxHxW: jax.Array, eps: float) -> jax.Array:
     """
     C, H, W = mattes_CxHxW.shape
     hc, wc = -(-H // _CELL), -(-W // _CELL)
-    # Both indicators in one int32 so the full-resolution mattes are read once: ≤ 16 per cell.
-    # Written as negations so that a NaN pixel counts in both: its blocks are never flat and the
-    # NaN reaches the output through the exact per-voxel path.
+    # Both indicators in one int32 so the full-resolution mattes are read once; a cell counts at
+    # most _CELL² pixels, so base _CELL² + 1 keeps the two counts apart. Written as negations so
+    # that a NaN pixel counts in both: its blocks are never flat and the NaN reaches the output
+    # through the exact per-voxel path.
+    base = _CELL * _CELL + 1
     not_zero = ~(mattes_CxHxW <= eps)
     not_one = ~(mattes_CxHxW >= 1)
-    code = not_zero.astype(jnp.int32) + 32 * not_one.astype(jnp.int32)
+    code = not_zero.astype(jnp.int32) + base * not_one.astype(jnp.int32)
     if (hc * _CELL, wc * _CELL) != (H, W):
         code = jnp.pad(code, ((0, 0), (0, hc * _CELL - H), (0, wc * _CELL - W)))
     cells = code.reshape(C, hc, _CELL, wc, _CELL).sum(axis=(2, 4))
-    counts = jnp.concatenate([cells % 32, cells // 32])  # (2C, hc, wc)
+    counts = jnp.concatenate([cells % base, cells // base])  # (2C, hc, wc)
 
     # Prefix sums as loops over rows, then over columns, with the scanned axis leading and a long
     # minor axis: XLA:CPU's cumsum (a reduce-window), log-step scans (fused into exponential
@@ -558,14 +578,18 @@ def _pvh_sparse_frame(mattes, cameras, centre, outside_log, cfg: _Config) -> jax
 
 
 @functools.partial(jax.jit, static_argnames=("cfg",))
-def _pvh_frames(mattes_TxCxHxW, cameras, centres_Tx3, outside_log, cfg: _Config) -> jax.Array:
+def _pvh_frames(mattes, cameras, centres, outside_log, cfg: _Config) -> jax.Array:
+    """(C,H,W) mattes with a (3,) centre, or (T,C,H,W) with (T,3) looped over frames."""
     frame = _pvh_sparse_frame if cfg.method == "sparse" else _pvh_dense_frame
 
     def one(args):
-        mattes, centre = args
-        return jnp.clip(frame(_as_float(mattes), cameras, centre, outside_log, cfg), 0.0, 1.0)
+        m, centre = args
+        return jnp.clip(frame(_as_float(m), cameras, centre, outside_log, cfg), 0.0, 1.0)
 
-    return lax.map(one, (mattes_TxCxHxW, centres_Tx3.astype(jnp.float32)))
+    # A single frame stays unbatched: adding the axis outside jit would copy the mattes.
+    if mattes.ndim == 3:
+        return one((mattes, centres.astype(jnp.float32)))
+    return lax.map(one, (mattes, centres.astype(jnp.float32)))
 
 
 def _check_cameras(cameras: cm.Camera) -> int:
@@ -662,8 +686,6 @@ def pvh_volume(
     cfg.plan  # noqa: B018 — validates out_size and sigma before tracing
     # The policy is a traced value, so both policies share one compilation.
     outside_log = jnp.float32(_outside_log(outside, eps))
-    if not batched:
-        return _pvh_frames(mattes[None], cameras, centre[None], outside_log, cfg)[0]
     return _pvh_frames(mattes, cameras, centre, outside_log, cfg)
 
 
@@ -681,9 +703,9 @@ def _average_pool(mattes_CxHxW: jax.Array, k: int) -> jax.Array:
 
 @functools.partial(jax.jit, static_argnames=("shape", "voxel_size", "pool", "threshold",
                                              "min_views", "chunk"))
-def _find_centres(mattes_TxCxHxW, cameras, lo_3, outside_log, shape, voxel_size, pool, threshold,
+def _find_centres(mattes, cameras, lo_3, outside_log, shape, voxel_size, pool, threshold,
                   min_views, chunk):
-    _, _, H, W = mattes_TxCxHxW.shape
+    H, W = mattes.shape[-2:]
     # A pooled pixel j averages pixels [j·pool, (j+1)·pool): scale_image's centre rule, floor size.
     small = dataclasses.replace(cm.scale_image(cameras, 1.0 / pool), width=W // pool,
                                 height=H // pool)
@@ -704,7 +726,7 @@ def _find_centres(mattes_TxCxHxW, cameras, lo_3, outside_log, shape, voxel_size,
         centroid = w @ X.reshape(-1, 3)[:n] / total
         return jnp.where(total > 0, centroid, jnp.nan)
 
-    return lax.map(one, mattes_TxCxHxW)
+    return one(mattes) if mattes.ndim == 3 else lax.map(one, mattes)
 
 
 def find_performer_centre(
@@ -713,7 +735,7 @@ def find_performer_centre(
     search_lo_3: ArrayLike,
     search_hi_3: ArrayLike,
     *,
-    voxel_size: float = 0.05,
+    voxel_size: float = 0.08,
     pool: int = 8,
     threshold: float = 0.5,
     min_views: int | None = None,
@@ -738,12 +760,9 @@ def find_performer_centre(
         raise ValueError(f"pool: expected ≥ 1 leaving images of at least 2×2, got {pool}")
     shape = tuple(int(s) for s in np.floor(np.asarray(hi - lo) / voxel_size).astype(int) + 1)
     min_views = (C + 1) // 2 if min_views is None else int(min_views)
-    batched = mattes.ndim == 4
-    frames = mattes if batched else mattes[None]
-    out = _find_centres(frames, cameras, lo.astype(jnp.float32),
-                        jnp.float32(_outside_log(outside, EPS)), shape, float(voxel_size),
-                        int(pool), float(threshold), min_views, 16384)
-    return out if batched else out[0]
+    return _find_centres(mattes, cameras, lo.astype(jnp.float32),
+                         jnp.float32(_outside_log(outside, EPS)), shape, float(voxel_size),
+                         int(pool), float(threshold), min_views, 16384)
 
 
 def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike) -> jax.Array:

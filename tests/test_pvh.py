@@ -162,6 +162,25 @@ def test_batched_uint8_frames_and_no_retrace(rig):
     assert pvh._pvh_frames._cache_size() == before
 
 
+def test_cell_tables_count_pixels_exactly():
+    """The summed-area tables behind the fast path's flatness test, against NumPy cumsums.
+
+    Mostly-one mattes fill cells with the maximum count (the packing of the two counts must not
+    overflow), and odd sizes exercise the padding of the last cells.
+    """
+    rng = np.random.default_rng(7)
+    m = np.where(rng.random((2, 45, 70)) < 0.97, 1.0, rng.random((2, 45, 70))).astype(np.float32)
+    m[0, :9, :9] = 0.0
+    C, (H, W), cell = 2, m.shape[1:], pvh._CELL
+    hc, wc = -(-H // cell), -(-W // cell)
+    table = np.asarray(pvh._flat_tables(jnp.asarray(m), pvh.EPS)).reshape(wc, 2 * C, hc)
+    for plane, indicator in ((0, m > pvh.EPS), (C, m < 1)):
+        padded = np.zeros((C, hc * cell, wc * cell), np.int64)
+        padded[:, :H, :W] = indicator
+        cells = padded.reshape(C, hc, cell, wc, cell).sum((2, 4)).cumsum(1).cumsum(2)
+        np.testing.assert_array_equal(np.transpose(table[:, plane : plane + C], (1, 2, 0)), cells)
+
+
 def test_nan_in_a_matte_reaches_the_output(rig):
     cams_np, cams = rig
     mattes = np.ones((4, H, W), np.float32)

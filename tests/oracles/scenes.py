@@ -81,19 +81,50 @@ def human_capsules(root=(0.0, 0.0, 0.0), arm_raise: float = 0.0) -> list[Capsule
     return parts
 
 
-def pixel_rays(cams: dict, c: int, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Camera centre (3,) and unit world directions (H, W, 3) through every pixel centre."""
+def pixel_rays(cams: dict, c: int, box=None) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centre (3,) and unit world directions (h, w, 3) through pixel centres.
+
+    ``box = (u0, v0, u1, v1)`` (inclusive pixel bounds) limits the rays to that window.
+    """
     H, W = cams["height"], cams["width"]
+    u0, v0, u1, v1 = (0, 0, W - 1, H - 1) if box is None else box
     K = np.array([[cams["fx"][c], 0, cams["cx"][c]], [0, cams["fy"][c], cams["cy"][c]], [0, 0, 1]])
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    u, v = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64),
+                       np.arange(v0, v1 + 1, dtype=np.float64))
     pts = np.stack([u, v], axis=-1).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
-    xy = cv2.undistortPoints(pts, K, cams["dist"][c], None, None, None, crit).reshape(H, W, 2)
-    d_cam = np.concatenate([xy, np.ones((H, W, 1))], axis=-1)
+    xy = cv2.undistortPoints(pts, K, cams["dist"][c], None, None, None, crit)
+    xy = xy.reshape(*u.shape, 2)
+    d_cam = np.concatenate([xy, np.ones((*u.shape, 1))], axis=-1)
     R, t = cams["R"][c], cams["t"][c]
     d = d_cam @ R  # Rᵀ d per pixel
     d /= np.linalg.norm(d, axis=-1, keepdims=True)
     return -R.T @ t, d
+
+
+def _capsules_box(cams: dict, c: int, capsules: Sequence[Capsule], margin: int = 8):
+    """Pixel window (u0, v0, u1, v1) holding the capsules' image in view c, or None if empty.
+
+    Projects the corners of each capsule's bounding box (distortion included) and adds a margin;
+    the whole image if any corner lies behind the camera.
+    """
+    K = np.array([[cams["fx"][c], 0, cams["cx"][c]], [0, cams["fy"][c], cams["cy"][c]], [0, 0, 1]])
+    corners = []
+    for a, b, r in capsules:
+        lo = np.minimum(a, b) - r
+        hi = np.maximum(a, b) + r
+        corners += [np.where([i, j, k], hi, lo) for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    X = np.asarray(corners, np.float64)
+    R, t = cams["R"][c], cams["t"][c]
+    if np.any(X @ R.T[:, 2] + t[2] <= 0.05):
+        return 0, 0, cams["width"] - 1, cams["height"] - 1
+    rvec, _ = cv2.Rodrigues(R)
+    uv = cv2.projectPoints(X.reshape(-1, 1, 3), rvec, t, K, cams["dist"][c])[0].reshape(-1, 2)
+    u0, v0 = np.floor(uv.min(0)).astype(int) - margin
+    u1, v1 = np.ceil(uv.max(0)).astype(int) + margin
+    u0, v0 = max(u0, 0), max(v0, 0)
+    u1, v1 = min(u1, cams["width"] - 1), min(v1, cams["height"] - 1)
+    return None if u0 > u1 or v0 > v1 else (u0, v0, u1, v1)
 
 
 def ray_capsule_distance(o, d_Nx3, a, b) -> tuple[np.ndarray, np.ndarray]:
@@ -121,14 +152,19 @@ def render_mattes(cams: dict, capsules: Sequence[Capsule], soft: bool = True) ->
     """Mattes (C, H, W) float32 of the capsules: 1 on rays that hit one, 0 elsewhere.
 
     ``soft`` gives a one-pixel linear ramp across each silhouette edge (as a matting step would).
+    Only the window around the capsules' image is ray-cast (the rest is background).
     """
     C = len(cams["fx"])
     H, W = cams["height"], cams["width"]
     out = np.zeros((C, H, W), np.float32)
     for c in range(C):
-        o, d = pixel_rays(cams, c)
+        box = _capsules_box(cams, c, capsules)
+        if box is None:
+            continue
+        o, d = pixel_rays(cams, c, box)
+        shape = d.shape[:2]
         d = d.reshape(-1, 3)
-        alpha = np.zeros(H * W)
+        alpha = np.zeros(len(d))
         for a, b, r in capsules:
             dist, s = ray_capsule_distance(o, d, np.asarray(a, float), np.asarray(b, float))
             if soft:
@@ -136,5 +172,6 @@ def render_mattes(cams: dict, capsules: Sequence[Capsule], soft: bool = True) ->
                 alpha = np.maximum(alpha, np.clip(0.5 + (r - dist) / pixel_m, 0, 1))
             else:
                 alpha = np.maximum(alpha, dist <= r)
-        out[c] = alpha.reshape(H, W)
+        u0, v0, u1, v1 = box
+        out[c, v0 : v1 + 1, u0 : u1 + 1] = alpha.reshape(shape)
     return out

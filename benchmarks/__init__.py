@@ -1,0 +1,1 @@
+"""Benchmarks run beside their baselines (``make bench``); results go to results/bench.json."""

@@ -1,0 +1,63 @@
+"""Helpers shared by the benchmarks: timing and the results/bench.json file they all write."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import statistics
+import tempfile
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+BENCH_JSON = "results/bench.json"
+
+
+def update_bench_json(section: str, values: Mapping[str, Any], path: str | os.PathLike = BENCH_JSON
+                      ) -> dict[str, Any]:
+    """Replaces ``section`` of the JSON file at ``path`` with ``values``, keeping other sections.
+
+    Creates the parent directories. The write is atomic (a temporary file in the same directory,
+    then ``os.replace``), so a concurrent reader sees the old file or the new one, never half.
+    Returns the whole merged document.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data: dict[str, Any] = {}
+    if path.exists() and path.stat().st_size > 0:
+        with path.open() as f:
+            data = json.load(f)
+        if not isinstance(data, dict):
+            raise ValueError(f"path: {path} holds a JSON {type(data).__name__}, not an object")
+    data[section] = dict(values)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, sort_keys=True)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+    return data
+
+
+def time_calls(fn: Callable[[], Any], repeats: int) -> list[float]:
+    """Wall-clock seconds of ``repeats`` calls of ``fn`` (which must block until done)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def median_ms(times: list[float]) -> float:
+    return 1e3 * statistics.median(times)
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far, MiB (Linux reports ru_maxrss in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -1,0 +1,111 @@
+"""PVH at the paper's scale: jit-compiled tcjax.pvh against the plain NumPy oracle, same process.
+
+    python -m benchmarks.pvh_bench [--frames 9] [--oracle-frames 1] [--out results/bench.json]
+
+Scene: 8 cameras at 1920×1080 on a 4 m circle around a 4×4 m area (OpenCV distortion on), a
+person of 15 capsules at three poses/positions, soft mattes ray-cast exactly
+(tests/oracles/scenes.py). Volume: a 2 m cube at 1 cm (200³ = 8 M voxels) centred by
+``find_performer_centre``, filtered down to 30³. The JAX path is timed after a warm-up call over
+``--frames`` calls cycling through the three frames (median, wall clock); the oracle over
+``--oracle-frames`` frames. Both outputs are compared on the first frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.common import BENCH_JSON, median_ms, peak_rss_mb, time_calls, update_bench_json
+from tcjax import cameras as cm
+from tcjax import pvh
+from tests.oracles import pvh_numpy as oracle
+from tests.oracles import scenes
+
+EXTENT, VOXEL, OUT = 2.0, 0.01, 30
+SEARCH_LO, SEARCH_HI = (-2.0, 0.0, -2.0), (2.0, 2.2, 2.0)
+POSES = [((0.4, 0.0, -0.3), 0.5), ((-0.9, 0.0, 0.6), 0.0), ((1.1, 0.0, 1.0), 1.0)]
+
+
+def scene() -> tuple[dict, np.ndarray]:
+    """The rig (camera dict) and mattes (3, 8, 1080, 1920) float32 of three frames."""
+    cams = scenes.ring_rig(n_cams=8, radius=4.0, width=1920, height=1080)
+    frames = [scenes.render_mattes(cams, scenes.human_capsules(root=root, arm_raise=raise_))
+              for root, raise_ in POSES]
+    return cams, np.stack(frames)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=9, help="timed jit calls (after warm-up)")
+    ap.add_argument("--oracle-frames", type=int, default=1, help="timed NumPy oracle frames")
+    ap.add_argument("--out", default=BENCH_JSON)
+    args = ap.parse_args(argv)
+
+    t0 = time.perf_counter()
+    cams_np, mattes = scene()
+    cameras = cm.camera_from_dict(cams_np)
+    print(f"scene: {mattes.shape} mattes in {time.perf_counter() - t0:.1f} s")
+    frames = [jax.device_put(m) for m in mattes]
+
+    centres = np.asarray(pvh.find_performer_centre(jnp.asarray(mattes), cameras, SEARCH_LO,
+                                                   SEARCH_HI))
+    centre_ms = median_ms(time_calls(lambda: pvh.find_performer_centre(
+        frames[0], cameras, SEARCH_LO, SEARCH_HI).block_until_ready(), 3))
+
+    def run(i: int) -> jax.Array:
+        return pvh.pvh_volume(frames[i % 3], cameras, centres[i % 3], EXTENT, VOXEL, OUT)
+
+    t0 = time.perf_counter()
+    first = np.asarray(run(0))
+    compile_s = time.perf_counter() - t0
+    calls = iter(range(10**9))
+    jax_times = time_calls(lambda: run(next(calls)).block_until_ready(), args.frames)
+    jax_rss = peak_rss_mb()
+    # XLA's own account of the working memory one frame needs (beyond its inputs and output).
+    mem = jax.jit(lambda m, c: pvh.pvh_volume(m, cameras, c, EXTENT, VOXEL, OUT)).lower(
+        frames[0], centres[0]).compile().memory_analysis()
+
+    oracle_times, ref = [], None
+    for i in range(args.oracle_frames):
+        start = time.perf_counter()
+        vol = oracle.pvh_volume(mattes[i % 3], cams_np, centres[i % 3], EXTENT, VOXEL, OUT)
+        oracle_times.append(time.perf_counter() - start)
+        ref = vol if ref is None else ref
+    max_diff = float(np.abs(first - ref).max())
+
+    jax_ms, np_ms = median_ms(jax_times), median_ms(oracle_times)
+    values = {
+        "jax_ms_per_frame": round(jax_ms, 2),
+        "jax_ms_min": round(1e3 * min(jax_times), 2),
+        "numpy_ms_per_frame": round(np_ms, 1),
+        "speedup": round(np_ms / jax_ms, 1),
+        "voxels": int(round(EXTENT / VOXEL)) ** 3,
+        "views": int(mattes.shape[1]),
+        "image": [int(mattes.shape[2]), int(mattes.shape[3])],
+        "out_size": OUT,
+        "max_abs_diff": max_diff,
+        "compile_s": round(compile_s, 1),
+        "centre_ms_per_frame": round(centre_ms, 1),
+        "peak_rss_mb_jax": round(jax_rss, 1),
+        "peak_rss_mb": round(peak_rss_mb(), 1),
+        "xla_temp_mb": round(mem.temp_size_in_bytes / 2**20, 1) if mem else None,
+        "jax_frames": args.frames,
+        "numpy_frames": args.oracle_frames,
+        "device": jax.devices()[0].device_kind,
+    }
+    update_bench_json("pvh", values, args.out)
+    print(f"{'':24s}{'ms/frame':>12s}")
+    print(f"{'jax (jit, sparse)':24s}{jax_ms:12.1f}   min {1e3 * min(jax_times):.1f}")
+    print(f"{'numpy oracle':24s}{np_ms:12.1f}")
+    print(f"speed-up {np_ms / jax_ms:.0f}×, max |jax − oracle| = {max_diff:.2e}")
+    print(f"peak RSS {jax_rss:.0f} MiB after the jax part ({peak_rss_mb():.0f} MiB with the "
+          f"oracle), XLA temporaries {values['xla_temp_mb']} MiB; written to {args.out}")
+    return values
+
+
+if __name__ == "__main__":
+    main()
