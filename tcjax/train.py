@@ -226,12 +226,18 @@ class MetricsLog:
                 self.tensorboard.scalar(name, value, step)
 
 
-def _check_finite(name: str, step: int, metrics: Mapping[str, float]) -> None:
-    if not math.isfinite(metrics["loss"]):
-        raise FloatingPointError(
-            f"{name}: loss is {metrics['loss']} at step {step}; stopping. The checkpoints saved "
-            "before it are kept; lower the learning rate or inspect that step's batch."
-        )
+def _check_finite(name: str, step: int, metrics: Mapping[str, float],
+                  batch: Mapping[str, np.ndarray], directory: Path) -> None:
+    """Raises FloatingPointError naming the step when the loss is not finite; the step's batch
+    (as loaded, before augmentation) is kept beside the metrics for inspection."""
+    if math.isfinite(metrics["loss"]):
+        return
+    path = directory / f"nonfinite_batch_step{step}.npz"
+    np.savez(path, **batch)
+    raise FloatingPointError(
+        f"{name}: loss is {metrics['loss']} at step {step}; stopping. Its batch is in {path}; "
+        "the checkpoints saved before it are kept. Lower the learning rate or check the inputs."
+    )
 
 
 class _Running:
@@ -339,9 +345,10 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
     bar = tqdm(total=cfg.num_steps, initial=step, desc=task.name, file=sys.stderr,
                mininterval=1.0, dynamic_ncols=True)
 
-    def consume(step: int, metrics: Mapping[str, jax.Array]) -> None:
+    def consume(step: int, metrics: Mapping[str, jax.Array], batch: Mapping[str, np.ndarray]
+                ) -> None:
         values = {k: float(v) for k, v in jax.device_get(metrics).items()}
-        _check_finite(task.name, step, values)
+        _check_finite(task.name, step, values, batch, directory)
         running.add(values)
         bar.set_postfix(loss=f"{values['loss']:.4g}", mpjpe_mm=f"{running.means()['mpjpe_mm']:.1f}")
         if step % cfg.log_every_steps == 0:
@@ -352,12 +359,12 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
     pending = None  # the previous step's metrics, read after the next step is dispatched
     with bar:
         while step < cfg.num_steps:
-            batch = trainer.shard(next(iterator))
-            state, metrics = trainer.train_step(state, batch, loop_key)
+            host_batch = next(iterator)
+            state, metrics = trainer.train_step(state, trainer.shard(host_batch), loop_key)
             if pending is not None:
                 consume(*pending)
             step += 1
-            pending = (step, metrics)
+            pending = (step, metrics, host_batch)
             if step % cfg.eval_every_steps == 0 or step == cfg.num_steps:
                 consume(*pending)
                 pending = None

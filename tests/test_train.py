@@ -163,6 +163,8 @@ def test_a_nan_loss_stops_the_run_naming_the_step(tmp_path):
         train.fit(train.pvh_task(config, 21), data, config.pvh.train, tmp_path, keys,
                   train.make_mesh())
     assert StageCheckpoints(tmp_path / "checkpoints").latest_step() is None
+    kept = np.load(tmp_path / "nonfinite_batch_step1.npz")
+    assert kept["volume"].shape == (2, 30, 30, 30) and np.isnan(kept["targets"]).all()
 
 
 def test_batch_size_must_split_over_devices(tmp_path):
