@@ -290,6 +290,8 @@ def fit(
     at once.
     Raises FloatingPointError, naming the step, when the loss stops being finite.
     """
+    if len(data.val) == 0:
+        raise ValueError(f"{task.name}: no validation records; raise data.val_fraction")
     ndev = mesh.devices.size
     for field in ("batch_size", "eval_batch_size"):
         if cfg[field] % ndev:

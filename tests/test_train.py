@@ -172,8 +172,11 @@ def test_batch_size_must_split_over_devices(tmp_path):
     config.pvh.train.update(batch_size=4, eval_batch_size=6)
     three_devices = types.SimpleNamespace(devices=np.empty(3))
     with pytest.raises(ValueError, match="batch_size=4 is not a multiple of the 3 devices"):
-        train.fit(train.pvh_task(config, 21), None, config.pvh.train, tmp_path, None,
-                  three_devices)
+        train.fit(train.pvh_task(config, 21), train.Data([], [None]), config.pvh.train,
+                  tmp_path, None, three_devices)
+    with pytest.raises(ValueError, match="no validation records"):
+        train.fit(train.pvh_task(config, 21), train.Data([], []), config.pvh.train, tmp_path,
+                  None, three_devices)
 
 
 def fusion_fit(workdir: Path) -> list[dict]:
