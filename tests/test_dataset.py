@@ -377,8 +377,25 @@ for i in range(len(sources["test"])):
     })
 out["example"] = {k: [list(np.shape(v)), type(v).__name__ if np.isscalar(v) or isinstance(v, bytes)
                       else str(v.dtype)] for k, v in sources["train"][0].items()}
-out["skipped"] = tfds.builder("total_capture/pvh", data_dir=data_dir).info.metadata[
-    "skipped_sequences"]
+metadata = tfds.builder("total_capture/pvh", data_dir=data_dir).info.metadata
+out["skipped"] = metadata["skipped_sequences"]
+
+# The mattes config's examples give the pvh config's volumes through tcjax.pvh (on-the-fly PVH).
+from pathlib import Path
+from tcjax import dataset, pvh
+from tcjax.formats import totalcapture as tc
+built = dataset.build_sequence(
+    tc.index_capture(manual_dir).get(4, "acting3"), Path(manual_dir) / "calibration.cal",
+    dataset.BuildOptions(output="mattes"), Path(data_dir) / "mattes_scratch")
+matte_examples = [ex for _, ex in dataset.frame_examples(built)]
+volumes = np.asarray(pvh.pvh_volume(
+    np.stack([ex["mattes"] for ex in matte_examples]),
+    dataset.cameras_from_example(matte_examples[0]),
+    np.stack([ex["volume_centre"] for ex in matte_examples]),
+    float(matte_examples[0]["volume_extent"]), metadata["build_options"]["pvh_voxel_m"], 30))
+stored = {ex["frame"]: ex["volume"] for ex in (sources["test_unseen"][i] for i in range(5))}
+out["on_the_fly_max_diff"] = max(
+    int(np.abs(np.round(v * 255) - stored[t].astype(float)).max()) for t, v in enumerate(volumes))
 out["tensorflow_loaded"] = "tensorflow" in sys.modules
 print(json.dumps(out))
 """
@@ -386,7 +403,8 @@ print(json.dumps(out))
 
 def test_builds_and_reads_without_tensorflow(capture, tmp_path):
     """array_record build and tfds.data_source read in a process where TensorFlow cannot be
-    imported; the volumes hold the performer around a centre found without ground truth."""
+    imported; the volumes hold the performer around a centre found without ground truth, and
+    the mattes config reproduces them through tcjax.pvh."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     run = subprocess.run(
         [sys.executable, "-c", _TF_FREE, str(capture), str(tmp_path / "tfds")],
@@ -410,3 +428,4 @@ def test_builds_and_reads_without_tensorflow(capture, tmp_path):
     # the spine is brighter than 99 % of the cube, and most of the cube is empty.
     assert np.mean([f["volume_at_spine"] > f["volume_p99"] for f in frames]) > 0.8
     assert max(f["volume_occupied"] for f in frames) < 0.1
+    assert out["on_the_fly_max_diff"] <= 1  # uint8 rounding
