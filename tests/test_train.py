@@ -64,6 +64,16 @@ def test_all_stages_train_and_leave_checkpoints_metrics_and_predictions(trained)
     assert set(predictions["subject"]) == {4}
 
 
+def test_each_step_and_prediction_compiles_once(trained):
+    # Padded evaluation batches and fixed training batches: one shape each, so one compilation.
+    # The two streams' LSTMs share a trainer.
+    mesh = train.make_mesh()
+    for task in train.stage_tasks(tiny_config(), 21).values():
+        trainer = train.trainer_for(task, mesh)
+        assert trainer.train_step._cache_size() == 1, task.name
+        assert trainer.predict._cache_size() == 1, task.name
+
+
 def test_rerun_skips_finished_stages(trained):
     workdir, summary, sources = trained
     logs = {name: (workdir / name / "metrics.jsonl").read_text() for name in summary["stages"]}
