@@ -499,8 +499,8 @@ def build_sequence(
     out_dir: Path,
     progress: Callable[[int], None] | None = None,
 ) -> BuiltSequence:
-    """Reads, aligns and processes one sequence into ``out_dir`` (created; one .npy per per-frame
-    key). ``progress(n)`` is called after each chunk of ``n`` frame sets.
+    """Reads, aligns and processes one sequence into ``out_dir`` (created, in an existing parent;
+    one .npy per per-frame key). ``progress(n)`` is called after each chunk of ``n`` frame sets.
 
     Raises ``FormatError`` naming the file when an input file is missing or corrupt.
     """
@@ -529,7 +529,7 @@ def build_sequence(
     constants["volume_voxel_size"] = np.float32(options.voxel_size_m)
     rig = cameras_lib.stack_cameras(scaled)
 
-    out_dir.mkdir(parents=True)  # never exists: each sequence is built once per store
+    out_dir.mkdir()  # in an existing scratch space; never exists: each sequence is built once
     for key, value in per_frame.items():
         np.save(out_dir / f"{key}.npy", np.ascontiguousarray(value))
     centre_T = np.lib.format.open_memmap(out_dir / "volume_centre.npy", "w+", np.float32, (T, 3))
@@ -619,6 +619,7 @@ class SequenceBuildError(RuntimeError):
 
 
 _PROGRESS: Any = None  # a worker's queue of finished frame counts (set by _init_worker)
+_STOP: Any = None  # an event the parent sets to cancel the workers' sequences
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -628,15 +629,21 @@ def _exit_with_parent(parent: int) -> None:
     os._exit(1)
 
 
-def _init_worker(progress: Any, parent: int) -> None:
-    """Worker setup: report progress through ``progress``, exit when ``parent`` (the pid that
-    started the pool; it may already be gone) dies; one thread for OpenCV, and no GPU memory
-    preallocation (the workers share one device where there is one)."""
-    global _PROGRESS
-    _PROGRESS = progress
+def _init_worker(progress: Any, stop: Any, parent: int) -> None:
+    """Worker setup: report progress through ``progress``, give up a sequence once ``stop`` is
+    set, exit when ``parent`` (the pid that started the pool; it may already be gone) dies; one
+    thread for OpenCV, and no GPU memory preallocation (the workers share one device)."""
+    global _PROGRESS, _STOP
+    _PROGRESS, _STOP = progress, stop
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     cv2.setNumThreads(1)
+
+
+def _report_to_parent(n: int) -> None:
+    if _STOP.is_set():
+        raise SequenceBuildError("cancelled: another sequence failed or the build was stopped")
+    _PROGRESS.put(n)
 
 
 def _build_reporting(
@@ -649,7 +656,7 @@ def _build_reporting(
     """``build_sequence`` with errors turned into ``SequenceBuildError``; progress goes to
     ``progress``, else to the worker's queue."""
     if progress is None and _PROGRESS is not None:
-        progress = _PROGRESS.put
+        progress = _report_to_parent
     try:
         return build_sequence(entry, calibration, options, out_dir, progress=progress)
     except Exception as e:  # any failure, so that it names the sequence wherever it was raised
@@ -695,6 +702,7 @@ class SequenceStore:
         self.reports: dict[str, Mapping[str, Any]] = {}
         self._uses = collections.Counter(uses)
         self._built: dict[str, BuiltSequence] = {}
+        self.scratch_dir.mkdir(parents=True, exist_ok=True)
 
     def iter_built(
         self, entries: Sequence[tc.SequenceEntry], desc: str = ""
@@ -751,12 +759,16 @@ class SequenceStore:
     ) -> Iterator[BuiltSequence]:
         # spawn, not fork: the parent may hold JAX/XLA threads, which fork does not survive.
         ctx = multiprocessing.get_context("spawn")
-        progress = ctx.Queue()
+        progress, stop = ctx.Queue(), ctx.Event()
         pool = concurrent.futures.ProcessPoolExecutor(
-            workers, mp_context=ctx, initializer=_init_worker, initargs=(progress, os.getpid())
+            workers,
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(progress, stop, os.getpid()),
         )
         waiting = list(todo)
         pending: set[concurrent.futures.Future] = set()
+        finished = False
         try:
             while waiting or pending:
                 # Keep every worker busy while this process writes what is done, but no more
@@ -778,8 +790,13 @@ class SequenceStore:
                 _drain(progress, bar)
                 for future in done:
                     yield future.result()
+            finished = True
         finally:
-            pool.shutdown(wait=not pending, cancel_futures=True)
+            # On failure or interruption, workers stop at their next chunk; wait for that, so
+            # none writes into the scratch space after it is removed.
+            if not finished:
+                stop.set()
+            pool.shutdown(wait=True, cancel_futures=True)
             _drain(progress, bar)
 
 

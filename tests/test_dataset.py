@@ -199,10 +199,10 @@ def _entry(root: Path, subject: int, sequence: str) -> tc.SequenceEntry:
     return tc.index_capture(root).get(subject, sequence)
 
 
-def _builder(data_dir: Path, config: str = "mattes", **kwargs):
+def _builder(data_dir: Path, config: str = "mattes", num_workers: int = 1):
     from data_pipelines.total_capture.total_capture_dataset_builder import Builder
 
-    return Builder(data_dir=str(data_dir), config=config, num_workers=1, **kwargs)
+    return Builder(data_dir=str(data_dir), config=config, num_workers=num_workers)
 
 
 def _prepare(builder, manual_dir: Path) -> None:
@@ -267,14 +267,15 @@ def test_a_missing_clean_plate_is_named(capture, tmp_path):
 
 
 def test_a_corrupt_file_stops_the_build_naming_it(capture, tmp_path):
-    path = capture / "s1" / "rom1" / "gt_skel_gbl_pos.txt"
+    """Raised in a worker process (the test split's two sequences build in parallel), the error
+    names the file and line, and the build leaves nothing behind, not even its temporary dir."""
+    path = capture / "s1" / "walking2" / "gt_skel_gbl_pos.txt"
     lines = path.read_text().splitlines()
     lines[2] = lines[2].replace(lines[2].split()[4], "garbage", 1)
     path.write_text("\n".join(lines) + "\n")
-    builder = _builder(tmp_path / "tfds")
-    with pytest.raises(dataset.SequenceBuildError, match=r"s1/rom1: .*gt_skel_gbl_pos\.txt:3"):
-        _prepare(builder, capture)
-    assert not (tmp_path / "tfds" / "total_capture" / "mattes" / "1.0.0").exists()
+    with pytest.raises(dataset.SequenceBuildError, match=r"s1/walking2: .*gt_skel_gbl_pos\.txt:3"):
+        _prepare(_builder(tmp_path / "tfds", num_workers=2), capture)
+    assert not list((tmp_path / "tfds" / "total_capture" / "mattes").iterdir())
 
 
 def test_an_interrupted_build_leaves_nothing_finished_and_a_rerun_completes(
