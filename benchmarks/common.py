@@ -46,12 +46,21 @@ def update_bench_json(section: str, values: Mapping[str, Any], path: str | os.Pa
 
 def time_calls(fn: Callable[[], Any], repeats: int) -> list[float]:
     """Wall-clock seconds of ``repeats`` calls of ``fn`` (which must block until done)."""
-    times = []
+    return [t for t, _ in time_calls_cpu(fn, repeats)]
+
+
+def time_calls_cpu(fn: Callable[[], Any], repeats: int) -> list[tuple[float, float]]:
+    """(wall, process CPU) seconds of each of ``repeats`` calls of ``fn``.
+
+    CPU time sums all of this process's threads; on a machine shared with other jobs it moves
+    far less than wall time, so it is worth reporting beside it.
+    """
+    out = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
-    return times
+        out.append((time.perf_counter() - wall, time.process_time() - cpu))
+    return out
 
 
 def median_ms(times: list[float]) -> float:

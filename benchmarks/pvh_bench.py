@@ -13,13 +13,20 @@ person of 15 capsules at three poses/positions, soft mattes ray-cast exactly
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.common import BENCH_JSON, median_ms, peak_rss_mb, time_calls, update_bench_json
+from benchmarks.common import (
+    BENCH_JSON,
+    median_ms,
+    peak_rss_mb,
+    time_calls,
+    time_calls_cpu,
+    update_bench_json,
+)
 from tcjax import cameras as cm
 from tcjax import pvh
 from tests.oracles import pvh_numpy as oracle
@@ -51,10 +58,11 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"scene: {mattes.shape} mattes in {time.perf_counter() - t0:.1f} s")
     frames = [jax.device_put(m) for m in mattes]
 
-    centres = np.asarray(pvh.find_performer_centre(jnp.asarray(mattes), cameras, SEARCH_LO,
-                                                   SEARCH_HI))
-    centre_ms = median_ms(time_calls(lambda: pvh.find_performer_centre(
-        frames[0], cameras, SEARCH_LO, SEARCH_HI).block_until_ready(), 3))
+    def centre(i: int) -> jax.Array:
+        return pvh.find_performer_centre(frames[i], cameras, SEARCH_LO, SEARCH_HI)
+
+    centres = np.stack([np.asarray(centre(i)) for i in range(3)])  # the first call compiles
+    centre_ms = median_ms(time_calls(lambda: centre(0).block_until_ready(), 3))
 
     def run(i: int) -> jax.Array:
         return pvh.pvh_volume(frames[i % 3], cameras, centres[i % 3], EXTENT, VOXEL, OUT)
@@ -63,17 +71,19 @@ def main(argv: list[str] | None = None) -> dict:
     first = np.asarray(run(0))
     compile_s = time.perf_counter() - t0
     calls = iter(range(10**9))
-    jax_times = time_calls(lambda: run(next(calls)).block_until_ready(), args.frames)
+    jax_wall_cpu = time_calls_cpu(lambda: run(next(calls)).block_until_ready(), args.frames)
+    jax_times = [w for w, _ in jax_wall_cpu]
     jax_rss = peak_rss_mb()
     # XLA's own account of the working memory one frame needs (beyond its inputs and output).
     mem = jax.jit(lambda m, c: pvh.pvh_volume(m, cameras, c, EXTENT, VOXEL, OUT)).lower(
         frames[0], centres[0]).compile().memory_analysis()
 
-    oracle_times, ref = [], None
+    oracle_times, oracle_cpu, ref = [], [], None
     for i in range(args.oracle_frames):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         vol = oracle.pvh_volume(mattes[i % 3], cams_np, centres[i % 3], EXTENT, VOXEL, OUT)
         oracle_times.append(time.perf_counter() - start)
+        oracle_cpu.append(time.process_time() - cpu)
         ref = vol if ref is None else ref
     max_diff = float(np.abs(first - ref).max())
 
@@ -81,7 +91,9 @@ def main(argv: list[str] | None = None) -> dict:
     values = {
         "jax_ms_per_frame": round(jax_ms, 2),
         "jax_ms_min": round(1e3 * min(jax_times), 2),
+        "jax_cpu_ms_per_frame": round(median_ms([c for _, c in jax_wall_cpu]), 2),
         "numpy_ms_per_frame": round(np_ms, 1),
+        "numpy_cpu_ms_per_frame": round(median_ms(oracle_cpu), 1),
         "speedup": round(np_ms / jax_ms, 1),
         "voxels": int(round(EXTENT / VOXEL)) ** 3,
         "views": int(mattes.shape[1]),
@@ -96,12 +108,16 @@ def main(argv: list[str] | None = None) -> dict:
         "jax_frames": args.frames,
         "numpy_frames": args.oracle_frames,
         "device": jax.devices()[0].device_kind,
+        "cpu_cores": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
     }
     update_bench_json("pvh", values, args.out)
-    print(f"{'':24s}{'ms/frame':>12s}")
-    print(f"{'jax (jit, sparse)':24s}{jax_ms:12.1f}   min {1e3 * min(jax_times):.1f}")
-    print(f"{'numpy oracle':24s}{np_ms:12.1f}")
-    print(f"speed-up {np_ms / jax_ms:.0f}×, max |jax − oracle| = {max_diff:.2e}")
+    print(f"{'':24s}{'ms/frame':>12s}{'CPU ms':>10s}")
+    print(f"{'jax (jit, sparse)':24s}{jax_ms:12.1f}{values['jax_cpu_ms_per_frame']:10.1f}"
+          f"   (min wall {1e3 * min(jax_times):.1f})")
+    print(f"{'numpy oracle':24s}{np_ms:12.1f}{values['numpy_cpu_ms_per_frame']:10.1f}")
+    print(f"speed-up {np_ms / jax_ms:.0f}× (wall), max |jax − oracle| = {max_diff:.2e}, "
+          f"load average {values['load_average_1min']} on {values['cpu_cores']} cores")
     print(f"peak RSS {jax_rss:.0f} MiB after the jax part ({peak_rss_mb():.0f} MiB with the "
           f"oracle), XLA temporaries {values['xla_temp_mb']} MiB; written to {args.out}")
     return values

@@ -197,22 +197,6 @@ def _blend_log(mattes_flat: jax.Array, taps: _Taps, W: int, outside_log: float,
     return jnp.where(taps.bad, jnp.nan, jnp.where(taps.sees, log_p, outside_log))
 
 
-def _view_log_factor(
-    cam: cm.Camera,
-    mattes_flat: jax.Array,
-    base: jax.Array,
-    X_Nx3: jax.Array,
-    outside_log: float,
-    eps: float,
-) -> tuple[jax.Array, jax.Array]:
-    """One view's log factor (N,) at world points, reading the matte at ``mattes_flat[base:]``.
-
-    Also returns whether the view sees each point (N,) bool.
-    """
-    taps = _view_taps(cam, base, X_Nx3)
-    return _blend_log(mattes_flat, taps, cam.width, outside_log, eps), taps.sees
-
-
 def _log_occupancy(
     mattes_CxHxW: jax.Array, cameras: cm.Camera, X_Nx3: jax.Array, outside_log: float, eps: float
 ) -> tuple[jax.Array, jax.Array]:
@@ -262,7 +246,7 @@ def occupancy_at_points(
 
 
 # ----------------------------------------------------------------------------------------------
-# Static plan: filter matrices, block tables, pyramid layout
+# Static plan (filter matrices, block tables) and the per-frame cell tables
 # ----------------------------------------------------------------------------------------------
 
 
