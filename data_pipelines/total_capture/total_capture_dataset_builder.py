@@ -84,7 +84,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
     BUILDER_CONFIGS = [
         TotalCaptureConfig(
             name="pvh",
-            description="Per frame a 30³ PVH volume (uint8 ×255) on a 2 m cube at the performer.",
+            description="Per frame a 30³ PVH volume (uint8 ×255) on a 2.4 m cube at the performer.",
             options=dataset.BuildOptions(output="pvh"),
         ),
         TotalCaptureConfig(
