@@ -1,0 +1,200 @@
+"""tcjax.models: shapes, dropout, the paper's parameter count, conv variants, real train steps."""
+
+from __future__ import annotations
+
+import functools
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from flax import nnx
+from jax import lax
+
+from tcjax import models
+from tcjax.models import conv3d
+from tcjax.models.pvh_net import max_pool_2x2x2
+
+TINY = dict(volume_size=14, conv_features=(4, 6, 6, 6), fc_features=(16, 16))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _run(graphdef: nnx.GraphDef, state: nnx.State, inputs: jax.Array,
+         dropout_key: jax.Array | None = None) -> jax.Array:
+    """The module's output, jitted (eager dispatch of each op is slow on a busy 2-core box)."""
+    rngs = None if dropout_key is None else nnx.Rngs(dropout=dropout_key)
+    return nnx.merge(graphdef, state)(inputs, rngs=rngs)
+
+
+def _apply(module: nnx.Module, inputs: jax.Array, dropout_key: jax.Array | None = None):
+    return _run(*nnx.split(module), inputs, dropout_key)
+
+
+def _params(module: nnx.Module) -> int:
+    return sum(int(np.prod(p.shape)) for p in jax.tree.leaves(nnx.state(module, nnx.Param)))
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _lax_conv(x, w, strides, padding):
+    return lax.conv_general_dilated(x, w, strides, padding,
+                                    dimension_numbers=("NDHWC", "DHWIO", "NDHWC"),
+                                    precision=lax.Precision.HIGHEST)
+
+
+def test_pvh_net_parameter_count_matches_the_paper_table():
+    """Table 1 at J = 26 on 30³, counted from the layer sizes as PyTorch's Conv3d/Linear do."""
+    conv = [(5, 1, 64), (3, 64, 96), (3, 96, 96), (3, 96, 96)]
+    edge = 30 // 2 // 2 // 2                 # Conv1 stride 2 (pad 2): 15; two pools: 7, 3
+    fc = [(edge ** 3 * 96, 1024), (1024, 1024), (1024, 78)]
+    expected = (sum(k ** 3 * c_in * c_out + c_out for k, c_in, c_out in conv)
+                + sum(f_in * f_out + f_out for f_in, f_out in fc))
+    net = nnx.eval_shape(lambda: models.PVHNet(26, rngs=nnx.Rngs(0)))
+    assert _params(net) == expected == 4_456_686
+
+
+def test_pvh_net_rejects_bad_input():
+    net = models.PVHNet(7, **TINY, rngs=nnx.Rngs(0))
+    with pytest.raises(ValueError, match=r"volume_BxDxDxDx1.*\(B, 14, 14, 14, 1\)"):
+        net(jnp.zeros((2, 14, 14, 14)))
+    with pytest.raises(ValueError, match="floating"):
+        net(jnp.zeros((2, 14, 14, 14, 1), jnp.uint8))
+    with pytest.raises(ValueError, match="conv_impl"):
+        models.PVHNet(7, **TINY, conv_impl="fft", rngs=nnx.Rngs(0))
+
+
+def test_dropout_only_with_rngs_and_reproducible_per_key():
+    # Dropout does not depend on how convolutions are computed; "xla" compiles fastest.
+    net = models.PVHNet(5, **TINY, dropout_rate=0.5, conv_impl="xla", rngs=nnx.Rngs(0))
+    volume = jax.random.uniform(jax.random.key(1), (2, 14, 14, 14, 1))
+    np.testing.assert_array_equal(_apply(net, volume), _apply(net, volume))
+    a = _apply(net, volume, jax.random.key(3))
+    b = _apply(net, volume, jax.random.key(3))
+    c = _apply(net, volume, jax.random.key(4))
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+    assert not np.allclose(a, _apply(net, volume))
+    no_dropout = models.PVHNet(5, **TINY, dropout_rate=0.0, conv_impl="xla", rngs=nnx.Rngs(0))
+    np.testing.assert_array_equal(_apply(no_dropout, volume, jax.random.key(3)),
+                                  _apply(no_dropout, volume))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _value_and_vjp(conv, x, w, key):
+    """conv(x, w) and its (dx, dw) for a random cotangent drawn from ``key``."""
+    y, vjp = jax.vjp(conv, x, w)
+    return y, vjp(jax.random.normal(key, y.shape))
+
+
+@pytest.mark.parametrize("m, atol", [(2, 1e-5), (5, 2e-4)])
+def test_winograd_conv_matches_lax_conv_and_its_gradients(m, atol):
+    kx, kw, ky = jax.random.split(jax.random.key(0), 3)
+    x = jax.random.normal(kx, (2, 9, 7, 5, 6))       # edges not multiples of m: ragged tiles
+    w = jax.random.normal(kw, (3, 3, 3, 6, 4)) / np.sqrt(27 * 6)
+    ours, grads = _value_and_vjp(functools.partial(conv3d.winograd_conv3d, m=m), x, w, ky)
+    ref, ref_grads = _value_and_vjp(lambda x, w: _lax_conv(x, w, (1, 1, 1), "SAME"), x, w, ky)
+    np.testing.assert_allclose(ours, ref, atol=atol)
+    for got, want in zip(grads, ref_grads, strict=True):
+        np.testing.assert_allclose(got, want, atol=atol * 5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("kernel, strides, padding", [
+    ((5, 5, 5), (2, 2, 2), ((2, 2),) * 3),       # the paper's Conv1
+    ((3, 2, 3), (1, 2, 3), ((1, 0), (0, 1), (2, 2))),
+])
+def test_patch_conv_matches_lax_conv_and_its_gradients(kernel, strides, padding):
+    kx, kw, ky = jax.random.split(jax.random.key(1), 3)
+    x = jax.random.normal(kx, (2, 10, 9, 8, 3))
+    w = jax.random.normal(kw, (*kernel, 3, 5))
+    ours, grads = _value_and_vjp(
+        lambda x, w: conv3d.patch_conv3d(x, w, strides, padding), x, w, ky)
+    ref, ref_grads = _value_and_vjp(lambda x, w: _lax_conv(x, w, strides, padding), x, w, ky)
+    np.testing.assert_allclose(ours, ref, rtol=1e-5, atol=1e-4)
+    for got, want in zip(grads, ref_grads, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-4)
+
+
+def test_winograd_transforms_compute_a_correlation():
+    """The 1-D identity the 3-D transform is built on, for every supported tile size."""
+    rng = np.random.default_rng(0)
+    for m in range(1, 7):
+        bt, g, at = conv3d.winograd_matrices(m)
+        d, f = rng.normal(size=m + 2), rng.normal(size=3)
+        want = np.correlate(d, f, mode="valid")
+        np.testing.assert_allclose(at @ ((g @ f) * (bt @ d)), want, atol=1e-4)
+
+
+def test_conv_impls_give_the_same_network_and_shapes():
+    volume = jax.random.uniform(jax.random.key(2), (3, 14, 14, 14, 1))
+    outs = [_apply(models.PVHNet(5, **TINY, conv_impl=impl, rngs=nnx.Rngs(0)), volume)
+            for impl in conv3d.CONV_IMPLS]
+    assert all(out.shape == (3, 5, 3) and out.dtype == jnp.float32 for out in outs)
+    for out in outs[1:]:
+        np.testing.assert_allclose(out, outs[0], rtol=1e-4, atol=1e-5)
+
+
+def test_temporal_lstm_shapes_and_reads_the_whole_window():
+    lstm = models.TemporalLSTM(4, hidden_size=8, num_layers=2, rngs=nnx.Rngs(0))
+    x = jax.random.normal(jax.random.key(0), (3, 5, 12))
+    y = _apply(lstm, x)
+    assert y.shape == (3, 4, 3)
+    assert len(lstm.layers) == 2
+    # The oldest frame reaches the output through both layers' recurrences.
+    assert not np.allclose(_apply(lstm, x.at[:, 0].add(1.0)), y)
+    # Windows are independent: changing one leaves the others' outputs alone.
+    np.testing.assert_allclose(_apply(lstm, x.at[0].add(1.0))[1:], y[1:], rtol=1e-6)
+    with pytest.raises(ValueError, match=r"estimates_BxTxF.*\(B, T, 12\)"):
+        lstm(x[..., :9])
+
+
+def test_fusion_and_average_fusion():
+    kv, ki = jax.random.split(jax.random.key(0))
+    vision, imu = jax.random.normal(kv, (4, 6, 3)), jax.random.normal(ki, (4, 6, 3))
+    fusion = models.Fusion(6, hidden_size=64, rngs=nnx.Rngs(0))
+    assert fusion(vision, imu).shape == (4, 6, 3)
+    assert _params(fusion) == (36 * 64 + 64) + (64 * 18 + 18)
+    np.testing.assert_allclose(models.average_fusion(vision, imu), (vision + imu) / 2)
+    with pytest.raises(ValueError, match=r"imu_BxJx3.*\(4, 6, 3\)"):
+        models.average_fusion(vision, imu[:, :5])
+
+
+def _l2_loss(pred_BxJx3, target_BxJx3):
+    return jnp.mean(jnp.sum((pred_BxJx3 - target_BxJx3) ** 2, axis=(1, 2)))
+
+
+@pytest.mark.parametrize("make, inputs_shape", [
+    (lambda: models.PVHNet(5, **TINY, dropout_rate=0.1, rngs=nnx.Rngs(0)), (4, 14, 14, 14, 1)),
+    (lambda: models.TemporalLSTM(5, hidden_size=16, rngs=nnx.Rngs(0)), (4, 5, 15)),
+])
+def test_jitted_train_step_lowers_the_loss_on_a_fixed_batch(make, inputs_shape):
+    graphdef, params = nnx.split(make())
+    optimizer = optax.rmsprop(3e-3)
+    kx, ky, kd = jax.random.split(jax.random.key(0), 3)
+    inputs = jax.random.uniform(kx, inputs_shape)
+    targets = jax.random.normal(ky, (4, 5, 3))
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def train_step(params, opt_state, key):
+        def loss_fn(params):
+            return _l2_loss(nnx.merge(graphdef, params)(inputs, rngs=nnx.Rngs(dropout=key)),
+                            targets)
+        loss, grads = jax.value_and_grad(loss_fn)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    chex.clear_trace_counter()
+    opt_state = optimizer.init(params)
+    losses = []
+    for step in range(30):
+        params, opt_state, loss = train_step(params, opt_state, jax.random.fold_in(kd, step))
+        losses.append(float(loss))
+    assert np.isfinite(losses).all()
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+
+
+def test_max_pool_matches_flax_max_pool_on_odd_edges():
+    x = jax.random.normal(jax.random.key(5), (2, 7, 6, 5, 3))
+    want = nnx.max_pool(x, window_shape=(2, 2, 2), strides=(2, 2, 2), padding="VALID")
+    np.testing.assert_array_equal(max_pool_2x2x2(x), want)
