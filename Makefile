@@ -43,6 +43,7 @@ $(TORCH_VENV)/.installed-stamp:
 bench: $(STAMP) $(TORCH_VENV)/.installed-stamp
 	$(PY) -m benchmarks.pvh_bench
 	$(PY) -m benchmarks.convnet_bench
+	$(PY) -m benchmarks.dataset_bench
 
 # --- the pipeline: capture → tfds dataset → training → evaluation ------------------------------
 # Each step leaves a stamp, so a rerun redoes only what its inputs changed.
@@ -61,10 +62,12 @@ $(SYNTH_STAMP): $(STAMP) $(wildcard tcjax/synth/*.py) tcjax/formats/totalcapture
 	touch $@
 
 dataset: $(DATASET_STAMP)
+WORKERS ?= $(shell nproc)
 $(DATASET_STAMP): $(STAMP) $(DATA_DEP) tcjax/dataset.py tcjax/pvh.py tcjax/matting.py \
-		data_pipelines/total_capture/total_capture_dataset_builder.py
+		tcjax/cameras.py tcjax/formats/totalcapture.py \
+		$(filter-out %_test.py,$(wildcard data_pipelines/total_capture/*.py))
 	$(PY) -m data_pipelines.total_capture --manual_dir $(DATA) --data_dir $(TFDS_DIR) \
-		--config pvh --overwrite
+		--config pvh --workers $(WORKERS) --overwrite
 	touch $@
 
 train: $(TRAIN_STAMP)
