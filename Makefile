@@ -2,7 +2,8 @@
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.installed-stamp
+RUN_STAMP := $(VENV)/.installed-run
+STAMP  := $(VENV)/.installed-dev
 TORCH_VENV ?= .venv-torch
 
 .PHONY: install test lint bench synth dataset train sweep eval demo
@@ -21,10 +22,16 @@ ARGS       ?=
 
 install: $(STAMP)
 
-# Reinstall when the dependency list or the pinned versions change.
-$(STAMP): pyproject.toml constraints.txt
+# Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
+# dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the
+# dependency list or the pinned versions change.
+$(RUN_STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c constraints.txt -e .
+	touch $@
+
+$(STAMP): $(RUN_STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $@
 
@@ -57,13 +64,13 @@ DATA_DEP := $(SYNTH_STAMP)
 endif
 
 synth: $(SYNTH_STAMP)
-$(SYNTH_STAMP): $(STAMP) $(wildcard tcjax/synth/*.py) tcjax/formats/totalcapture.py
+$(SYNTH_STAMP): $(RUN_STAMP) $(wildcard tcjax/synth/*.py) tcjax/formats/totalcapture.py
 	$(PY) -m tcjax.synth --out $(SYNTH_DIR) $(SYNTH_ARGS)
 	touch $@
 
 dataset: $(DATASET_STAMP)
 WORKERS ?= $(shell nproc)
-$(DATASET_STAMP): $(STAMP) $(DATA_DEP) tcjax/dataset.py tcjax/pvh.py tcjax/matting.py \
+$(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/dataset.py tcjax/pvh.py tcjax/matting.py \
 		tcjax/cameras.py tcjax/formats/totalcapture.py \
 		$(filter-out %_test.py,$(wildcard data_pipelines/total_capture/*.py))
 	$(PY) -m data_pipelines.total_capture --manual_dir $(DATA) --data_dir $(TFDS_DIR) \
