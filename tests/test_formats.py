@@ -310,6 +310,15 @@ def test_video_writer_same_bytes(tmp_path):
     assert (tmp_path / "a.mp4").read_bytes() == (tmp_path / "b.mp4").read_bytes()
 
 
+def test_video_writer_refuses_odd_sizes(tmp_path):
+    # FFmpeg would crop 135 rows to 134 without a word; the video would then disagree with its
+    # clean plate and calibration.
+    path = tmp_path / "odd.mp4"
+    with pytest.raises(ValueError, match="even width and height, got 64x35"):
+        tc.write_video(path, np.zeros((2, 35, 64, 3), np.uint8))
+    assert not path.exists()
+
+
 def test_mattes_round_trip(tmp_path):
     mattes = np.zeros((4, 48, 64), np.float32)
     mattes[:, 10:30, 20:50] = 1.0

@@ -419,6 +419,8 @@ def test_imu_physics_without_noise():
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="sequences"):
         capture.SynthConfig(sequences=("jogging1",))
+    with pytest.raises(ValueError, match="even sizes"):
+        capture.SynthConfig(width=240, height=135)  # mp4 would crop to 134 rows
     with pytest.raises(ValueError, match="sequence"):
         motion.make_motion("rom4", 10, 60.0, np.random.default_rng(0))
     with pytest.raises(ValueError, match="num_subjects"):

@@ -757,6 +757,12 @@ def write_video(
                         raise ValueError(f"frames[0]: expected {want}, got {frame.shape}")
                     shape = frame.shape
                     h, w = frame.shape[:2]
+                    if h % 2 or w % 2:
+                        # mp4v stores yuv420: FFmpeg silently crops odd sizes to even ones, so the
+                        # decoded video would no longer match its clean plate or calibration.
+                        raise ValueError(
+                            f"frames[0]: mp4v needs an even width and height, got {w}x{h} ({path})"
+                        )
                     writer = cv2.VideoWriter(
                         str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h), is_color
                     )

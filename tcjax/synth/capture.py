@@ -81,6 +81,11 @@ class SynthConfig:
                 "subjects, frames, fps, num_cameras: expected >= 1, >= 3, > 0, >= 1; got "
                 f"{self.subjects}, {self.frames}, {self.fps}, {self.num_cameras}"
             )
+        if self.width < 2 or self.height < 2 or self.width % 2 or self.height % 2:
+            # The videos are yuv420 mp4s, which hold even sizes only (see formats.write_video).
+            raise ValueError(
+                f"width, height: expected even sizes >= 2, got {self.width}x{self.height}"
+            )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
