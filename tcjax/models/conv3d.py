@@ -77,23 +77,143 @@ def _combine(terms: list[tuple[float, jax.Array]]) -> jax.Array:
     return out
 
 
-def _tile_transform(x: jax.Array, axis: int, bt: np.ndarray, m: int, tiles: int) -> jax.Array:
-    """Along ``axis`` (length m·tiles + 2): ``out[c, ..., t, ...] = sum_j bt[c, j] x[m t + j]``.
+def _interleave(parts: list[jax.Array], axis: int) -> jax.Array:
+    """Stack ``parts`` (each with T along ``axis``) into positions ``len(parts)·t + i``."""
+    stacked = jnp.stack(parts, axis + 1)
+    return stacked.reshape(*stacked.shape[:axis], -1, *stacked.shape[axis + 2:])
 
-    Strided slices and adds only, which XLA fuses into one pass; the new axis c comes first.
+
+def _pad_axis(x: jax.Array, axis: int, widths: tuple[int, int]) -> jax.Array:
+    return jnp.pad(x, [(0, 0)] * axis + [widths] + [(0, 0)] * (x.ndim - axis - 1))
+
+
+def _tiles_in(x: jax.Array, axis: int, bt: np.ndarray, m: int, tiles: int) -> jax.Array:
+    """Input transform along ``axis`` (length m·T + 2): ``v[c, t] = Σ_j bt[c, j] x[m t + j]``.
+
+    Strided slices and adds, which XLA fuses into one pass; the component axis c comes first.
     """
-    comps = []
-    for row in bt:
-        comps.append(_combine([
-            (float(c), lax.slice_in_dim(x, j, j + m * (tiles - 1) + 1, m, axis))
-            for j, c in enumerate(row) if c != 0.0]))
-    return jnp.stack(comps, 0)
+    taps = [lax.slice_in_dim(x, j, j + m * (tiles - 1) + 1, m, axis) for j in range(m + 2)]
+    return jnp.stack([_combine([(float(c), taps[j]) for j, c in enumerate(row) if c != 0.0])
+                      for row in bt], 0)
 
 
-def _output_transform(y: jax.Array, at: np.ndarray) -> jax.Array:
-    """``out[i, ...] = sum_c at[i, c] y[c, ...]`` over the leading axis."""
-    return jnp.stack([_combine([(float(c), y[k]) for k, c in enumerate(row) if c != 0.0])
-                      for row in at], 0)
+def _tiles_in_transposed(v: jax.Array, axis: int, bt: np.ndarray, m: int,
+                         length: int) -> jax.Array:
+    """The transpose of `_tiles_in`: ``dx[m t + j] += Σ_c bt[c, j] dv[c, t]``, c consumed.
+
+    Taps j < m of tile t land on tile t's own m positions, taps m and m + 1 on the next tile's
+    first two: two interleaves and one add, where autodiff's transpose of the strided slices
+    makes a padded copy per coefficient (several times slower on XLA's CPU backend).
+    """
+    n = m + 2
+    taps = [_combine([(float(bt[c, j]), v[c]) for c in range(n) if bt[c, j] != 0.0])
+            for j in range(n)]
+    own = _interleave(taps[:m], axis)
+    spill = jnp.stack(taps[m:], axis + 1)
+    spill = _pad_axis(spill, axis + 1, (0, m - 2)).reshape(own.shape)
+    own, spill = _pad_axis(own, axis, (0, m)), _pad_axis(spill, axis, (m, 0))
+    return lax.slice_in_dim(own + spill, 0, length, axis=axis)
+
+
+def _tiles_out(y: jax.Array, axis: int, at: np.ndarray, m: int) -> jax.Array:
+    """Output transform: ``out[.., m t + i, ..] = Σ_c at[i, c] y[c, .., t, ..]``, c consumed."""
+    n = m + 2
+    return _interleave([_combine([(float(row[c]), y[c]) for c in range(n) if row[c] != 0.0])
+                        for row in at], axis)
+
+
+def _tiles_out_transposed(dy: jax.Array, axis: int, at: np.ndarray, m: int,
+                          tiles: int) -> jax.Array:
+    """The transpose of `_tiles_out`: ``dm[c, .., t, ..] = Σ_i at[i, c] dy[.., m t + i, ..]``."""
+    split = dy.reshape(*dy.shape[:axis], tiles, m, *dy.shape[axis + 1:])
+    taps = [lax.index_in_dim(split, i, axis + 1, keepdims=False) for i in range(m)]
+    return jnp.stack([_combine([(float(at[i, c]), taps[i]) for i in range(m) if at[i, c] != 0.0])
+                      for c in range(m + 2)], 0)
+
+
+def _kernel_in(w: jax.Array, g: np.ndarray) -> jax.Array:
+    """U = (G ⊗ G ⊗ G) w: (3, 3, 3, C, O) → (n, n, n, C, O) in (c_w, c_h, c_d) order.
+
+    One axis at a time with adds, as the tiles: one GEMM with the (n³, 27) Kronecker matrix has
+    K = 27, which XLA's CPU GEMMs run at a fraction of their speed.
+    """
+    u = w
+    for axis in range(3):
+        u = jnp.stack([_combine([(float(c), lax.index_in_dim(u, i, axis, keepdims=False))
+                                 for i, c in enumerate(row) if c != 0.0]) for row in g], 0)
+    return u
+
+
+def _kernel_in_transposed(du: jax.Array, g: np.ndarray) -> jax.Array:
+    """The transpose of `_kernel_in`: (n, n, n, C, O) in (c_w, c_h, c_d) order → (3, 3, 3, C, O)."""
+    dw = du
+    for remaining in (2, 1, 0):
+        # The leading axis is the last one transformed (w, then h, then d); its taps go behind
+        # the components still to undo, in front of the taps already restored.
+        dw = jnp.stack([_combine([(float(g[a, i]), dw[a]) for a in range(g.shape[0])
+                                  if g[a, i] != 0.0]) for i in range(g.shape[1])], remaining)
+    return dw
+
+
+def _winograd_forward(x: jax.Array, w: jax.Array, m: int, precision: Any
+                      ) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
+    """y = winograd(x, w) and the transformed tiles and kernel the backward pass reuses."""
+    bt, g, at = winograd_matrices(m)
+    n = m + 2
+    batch, *spatial, c_in = x.shape
+    c_out = w.shape[-1]
+    tiles = [-(-s // m) for s in spatial]
+    # One voxel of 'SAME' padding before; after, enough to fill the last tile's m + 2 inputs.
+    pad = [(1, m * t + 1 - s) for t, s in zip(tiles, spatial, strict=True)]
+    v = jnp.pad(x, [(0, 0), *pad, (0, 0)])                  # N, L_d, L_h, L_w, C
+    v = _tiles_in(v, 1, bt, m, tiles[0])                    # c_d, N, T_d, L_h, L_w, C
+    v = _tiles_in(v, 3, bt, m, tiles[1])                    # c_h, c_d, N, T_d, T_h, L_w, C
+    v = _tiles_in(v, 5, bt, m, tiles[2])                    # c_w, c_h, c_d, N, T_d, T_h, T_w, C
+    v_PxRxC = v.reshape(n ** 3, -1, c_in)
+    u_PxCxO = _kernel_in(w, g).reshape(n ** 3, c_in, c_out)
+    y = jnp.einsum("prc,pco->pro", v_PxRxC, u_PxCxO, precision=precision)
+    y = y.reshape(n, n, n, batch, *tiles, c_out)
+    y = _tiles_out(y, 5, at, m)                             # c_h, c_d, N, T_d, T_h, W', O
+    y = _tiles_out(y, 3, at, m)                             # c_d, N, T_d, H', W', O
+    y = _tiles_out(y, 1, at, m)                             # N, D', H', W', O
+    return y[:, :spatial[0], :spatial[1], :spatial[2]], (v_PxRxC, u_PxCxO)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _winograd(x: jax.Array, w: jax.Array, m: int, precision: Any) -> jax.Array:
+    return _winograd_forward(x, w, m, precision)[0]
+
+
+def _winograd_fwd(x, w, m, precision):
+    return _winograd_forward(x, w, m, precision)
+
+
+def _winograd_bwd(m, precision, residuals, dy):
+    """dx, dw from dy with the forward's transformed tiles V and kernel U, in the same domain."""
+    v_PxRxC, u_PxCxO = residuals
+    bt, g, at = winograd_matrices(m)
+    n = m + 2
+    batch, *spatial, _ = dy.shape
+    c_in, c_out = u_PxCxO.shape[1:]
+    tiles = [-(-s // m) for s in spatial]
+    dm = jnp.pad(dy, [(0, 0), *((0, m * t - s) for t, s in zip(tiles, spatial, strict=True)),
+                      (0, 0)])
+    dm = _tiles_out_transposed(dm, 1, at, m, tiles[0])
+    dm = _tiles_out_transposed(dm, 3, at, m, tiles[1])
+    dm = _tiles_out_transposed(dm, 5, at, m, tiles[2])
+    dm_PxRxO = dm.reshape(n ** 3, -1, c_out)
+    du = jnp.einsum("prc,pro->pco", v_PxRxC, dm_PxRxO, precision=precision)
+    dw = _kernel_in_transposed(du.reshape(n, n, n, c_in, c_out), g)
+    dv = jnp.einsum("pro,pco->prc", dm_PxRxO, u_PxCxO, precision=precision)
+    dv = dv.reshape(n, n, n, batch, *tiles, c_in)
+    lengths = [m * t + 2 for t in tiles]
+    dx = _tiles_in_transposed(dv, 5, bt, m, lengths[2])
+    dx = _tiles_in_transposed(dx, 3, bt, m, lengths[1])
+    dx = _tiles_in_transposed(dx, 1, bt, m, lengths[0])
+    return dx[:, 1:1 + spatial[0], 1:1 + spatial[1], 1:1 + spatial[2]], dw.astype(u_PxCxO.dtype)
+
+
+_winograd.defvjp(_winograd_fwd, _winograd_bwd)
 
 
 def winograd_tile(spatial: Sequence[int], max_m: int = 5) -> int:
@@ -129,31 +249,10 @@ def winograd_conv3d(x_NxDxHxWxC: jax.Array, w_3x3x3xCxO: jax.Array, *, m: int | 
     if x_NxDxHxWxC.ndim != 5 or x_NxDxHxWxC.shape[-1] != w_3x3x3xCxO.shape[3]:
         raise ValueError(f"x_NxDxHxWxC: expected shape (N, D, H, W, {w_3x3x3xCxO.shape[3]}), "
                          f"got {x_NxDxHxWxC.shape}")
-    batch, *spatial, c_in = x_NxDxHxWxC.shape
-    m = winograd_tile(spatial) if m is None else m
-    bt, g, at = winograd_matrices(m)
-    n = m + 2
-    c_out = w_3x3x3xCxO.shape[-1]
-    tiles = [-(-s // m) for s in spatial]
-    # One voxel of 'SAME' padding before; after, enough to fill the last tile's m + 2 inputs.
-    pad = [(1, m * t + 1 - s) for t, s in zip(tiles, spatial, strict=True)]
-    x = jnp.pad(x_NxDxHxWxC, [(0, 0), *pad, (0, 0)])
-    # Transform D, then H, then W: each prepends its component axis, hence c_w, c_h, c_d order.
-    v = _tile_transform(x, 1, bt, m, tiles[0])
-    v = _tile_transform(v, 3, bt, m, tiles[1])
-    v = _tile_transform(v, 5, bt, m, tiles[2])
-    v_PxTxC = v.reshape(n ** 3, -1, c_in)
-    # The kernel transform G ⊗ G ⊗ G as one (n³, 27) matrix: a single small GEMM each way.
-    g3 = np.einsum("ai,bj,ck->cbaijk", g, g, g).reshape(n ** 3, 27)
-    u_PxCxO = (g3 @ w_3x3x3xCxO.reshape(27, -1)).reshape(n ** 3, c_in, c_out)
-    y_PxTxO = jnp.einsum("ptc,pco->pto", v_PxTxC, u_PxCxO, precision=precision)
-    y = y_PxTxO.reshape(n, n, n, batch, *tiles, c_out)              # c_w, c_h, c_d, N, tiles, O
-    y = _output_transform(y, at)                                    # i_w, c_h, c_d, ...
-    y = _output_transform(jnp.moveaxis(y, 1, 0), at)                # i_h, i_w, c_d, ...
-    y = _output_transform(jnp.moveaxis(y, 2, 0), at)                # i_d, i_h, i_w, ...
-    y = jnp.transpose(y, (3, 4, 0, 5, 1, 6, 2, 7))                  # N, t_d, i_d, t_h, i_h, ...
-    y = y.reshape(batch, *(m * t for t in tiles), c_out)
-    return y[:, :spatial[0], :spatial[1], :spatial[2]]
+    m = winograd_tile(x_NxDxHxWxC.shape[1:4]) if m is None else m
+    if m < 2:
+        raise ValueError(f"m: expected at least 2, got {m}")
+    return _winograd(x_NxDxHxWxC, w_3x3x3xCxO, m, precision)
 
 
 def patch_conv3d(x_NxDxHxWxC: jax.Array, w_KxKxKxCxO: jax.Array, strides: Sequence[int],
