@@ -24,9 +24,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -99,16 +98,6 @@ class SubsetSource:
     def __getitem__(self, i: int) -> Any:
         return self.source[int(self.rows[i])]
 
-    def __repr__(self) -> str:
-        # grain compares reprs to check a checkpoint's iterator belongs to this source.
-        return f"SubsetSource({self.source!r}, rows={_digest(self.rows)})"
-
-
-def _digest(array: np.ndarray) -> str:
-    """A short content hash naming an index array in a repr."""
-    array = np.ascontiguousarray(array)
-    return f"{array.shape}:{hashlib.sha1(array.tobytes()).hexdigest()[:12]}"
-
 
 # ---------------------------------------------------------------------------------------------
 # Per-frame records for grain (top-level classes: grain pickles them into worker processes).
@@ -143,52 +132,58 @@ class FrameRecord(grain.transforms.Map):
         return record
 
 
-def sequential_loader(
+# Threads that read and transform records ahead of the consumer. Many threads contend for the GIL
+# on few cores (grain's default of 16 ran 3x slower here than 2); worker processes scale instead.
+_READ = grain.ReadOptions(num_threads=2, prefetch_buffer_size=256)
+
+
+def _iterate(ds: grain.MapDataset, worker_count: int) -> Iterator[Any]:
+    ds = ds.to_iter_dataset(_READ)
+    if worker_count > 0:
+        ds = ds.mp_prefetch(grain.MultiprocessingOptions(num_workers=worker_count))
+    return iter(ds)
+
+
+def ordered_batches(
     source: Sequence[Any],
     operations: Sequence[grain.transforms.Map],
     *,
     batch_size: int,
     worker_count: int = 0,
-) -> grain.DataLoader:
+) -> Iterator[dict[str, np.ndarray]]:
     """One ordered pass over ``source`` in batches (the last one may be short)."""
-    sampler = grain.samplers.IndexSampler(len(source), shuffle=False, num_epochs=1)
-    return grain.DataLoader(
-        data_source=source,
-        sampler=sampler,
-        operations=[*operations, grain.transforms.Batch(batch_size, drop_remainder=False)],
-        worker_count=worker_count,
-    )
+    ds = grain.MapDataset.source(source)
+    for op in operations:
+        ds = ds.map(op)
+    return _iterate(ds.batch(batch_size, drop_remainder=False), worker_count)
 
 
-def training_loader(
+def training_batches(
     source: Sequence[Any],
     operations: Sequence[grain.transforms.Map],
     *,
     batch_size: int,
     seed: int,
+    start: int = 0,
     worker_count: int = 0,
-) -> grain.DataLoader:
-    """Endless shuffled full batches of ``source``; each epoch is reshuffled from ``seed``.
+) -> Iterator[dict[str, np.ndarray]]:
+    """Endless shuffled full batches of ``source``, from batch number ``start`` on.
 
-    The batch is this process's share: with several processes each reads its own shard.
-    Its iterator's state (``get_state``/``set_state``) is what a checkpoint stores to resume.
+    Epochs are reshuffled from ``seed`` (grain's per-epoch shuffle), and batch k is a pure
+    function of (source, seed, k), so a run resumed at step k reads exactly the batches an
+    uninterrupted one would: the data position needs no state of its own. With several JAX
+    processes each reads its own shard of the records (its share of the global batch).
     """
     if len(source) < batch_size:
         raise ValueError(
             f"source: needs at least batch_size={batch_size} records, got {len(source)}")
-    sampler = grain.samplers.IndexSampler(
-        len(source),
-        shard_options=grain.sharding.ShardByJaxProcess(drop_remainder=True),
-        shuffle=True,
-        num_epochs=None,
-        seed=seed,
-    )
-    return grain.DataLoader(
-        data_source=source,
-        sampler=sampler,
-        operations=[*operations, grain.transforms.Batch(batch_size, drop_remainder=True)],
-        worker_count=worker_count,
-    )
+    ds = grain.MapDataset.source(source)
+    if jax.process_count() > 1:
+        ds = ds[jax.process_index()::jax.process_count()]
+    ds = ds.shuffle(seed=seed).repeat()
+    for op in operations:
+        ds = ds.map(op)
+    return _iterate(ds.batch(batch_size, drop_remainder=True)[start:], worker_count)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -286,9 +281,6 @@ class NpyArray:
     def __getitem__(self, rows: Any) -> np.ndarray:
         return self.array[rows]
 
-    def __repr__(self) -> str:
-        return f"NpyArray({str(self.path)!r})"
-
     def __len__(self) -> int:
         return len(self.array)
 
@@ -341,8 +333,8 @@ def cache_frames(
     """
     if cache.has("frame"):
         return
-    loader = sequential_loader(source, [FrameRecord()], batch_size=batch_size,
-                               worker_count=worker_count)
+    loader = ordered_batches(source, [FrameRecord()], batch_size=batch_size,
+                             worker_count=worker_count)
     parts: dict[str, list[np.ndarray]] = {name: [] for name in _FRAME_FIELDS}
     for batch in loader:
         for name in _FRAME_FIELDS:
@@ -382,10 +374,6 @@ class WindowSource:
 
     def __len__(self) -> int:
         return len(self.windows)
-
-    def __repr__(self) -> str:
-        streams = ", ".join(str(s.path) for s in self.streams)
-        return f"WindowSource({self.joints.path.parent}, [{streams}], {_digest(self.windows)})"
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
         rows = self.windows[i]

@@ -189,8 +189,8 @@ class Trainer:
 
         The last batch is padded to ``batch_size`` so one compiled shape serves the whole pass.
         """
-        loader = tcinput.sequential_loader(source, operations, batch_size=batch_size,
-                                           worker_count=worker_count)
+        loader = tcinput.ordered_batches(source, operations, batch_size=batch_size,
+                                         worker_count=worker_count)
         preds, targets = [], []
         for batch in loader:
             n = len(batch["targets"])
@@ -325,15 +325,16 @@ def _trainer(task: Task, mesh: Mesh) -> Trainer:
 def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
     trainer = trainer_for(task, mesh)
     init_key, data_key, loop_key = keys
-    loader = tcinput.training_loader(
-        data.train, data.operations, batch_size=cfg.batch_size,
-        seed=int(jax.random.randint(data_key, (), 0, 2**31 - 1)), worker_count=data.worker_count)
-    iterator = iter(loader)
     if latest is None:
         state = trainer.init(init_key)
     else:
         logger.info("%s: resuming from step %d", task.name, latest)
-        state = checkpoints.restore(latest, abstract_state(trainer), iterator)
+        state = checkpoints.restore(latest, abstract_state(trainer))
+    step = int(state.step)
+    iterator = tcinput.training_batches(
+        data.train, data.operations, batch_size=cfg.batch_size,
+        seed=int(jax.random.randint(data_key, (), 0, 2**31 - 1)), start=step,
+        worker_count=data.worker_count)
     log = MetricsLog(directory)
 
     def validate(state: TrainState) -> float:
@@ -343,7 +344,6 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
         return float(mpjpe_mm(pred, target))
 
     running = _Running()
-    step = int(state.step)
     bar = tqdm(total=cfg.num_steps, initial=step, desc=task.name, file=sys.stderr,
                mininterval=1.0, dynamic_ncols=True)
 
@@ -372,7 +372,7 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
                 pending = None
                 val = validate(state)
                 log.write(step, {"val_mpjpe_mm": val})
-                checkpoints.save(step, state, iterator, val)
+                checkpoints.save(step, state, val)
                 bar.write(f"{task.name} step {step}: validation MPJPE {val:.1f} mm")
             bar.update(1)
 

@@ -45,7 +45,6 @@ class FakeCapture:
 
     def __init__(self, subjects=(1, 2), sequences=("walking1", "acting1"), num_frames=12,
                  seed=0):
-        self.args = dict(subjects=subjects, sequences=sequences, num_frames=num_frames, seed=seed)
         rng = np.random.default_rng(seed)
         keys = [(s, q, f) for s in subjects for q in sequences for f in range(num_frames)]
         self.keys = [keys[i] for i in rng.permutation(len(keys))]
@@ -58,9 +57,6 @@ class FakeCapture:
 
     def __len__(self) -> int:
         return len(self.keys)
-
-    def __repr__(self) -> str:  # grain checks a restored iterator's source by its repr
-        return f"FakeCapture({self.args})"
 
     def __getitem__(self, i: int) -> dict:
         subject, sequence, frame = self.keys[int(i)]

@@ -39,6 +39,36 @@ def test_cache_is_not_redone(cached):
     assert (frames.directory / "frame.npy").stat().st_mtime_ns == before
 
 
+class _Numbers:
+    """Records {"x": i}: which record landed where is then visible in a batch."""
+
+    def __len__(self):
+        return 10
+
+    def __getitem__(self, i):
+        return {"x": np.int64(i)}
+
+
+def test_training_batches_are_a_function_of_the_step():
+    batches = tcinput.training_batches(_Numbers(), (), batch_size=5, seed=3)
+    first = [next(batches)["x"] for _ in range(6)]
+    # Each epoch (two batches) holds every record once, and epochs are shuffled differently.
+    for epoch in range(3):
+        assert sorted(np.concatenate(first[2 * epoch: 2 * epoch + 2])) == list(range(10))
+    assert not np.array_equal(np.concatenate(first[:2]), np.concatenate(first[2:4]))
+    resumed = tcinput.training_batches(_Numbers(), (), batch_size=5, seed=3, start=3)
+    for want in first[3:]:
+        np.testing.assert_array_equal(next(resumed)["x"], want)
+    other = tcinput.training_batches(_Numbers(), (), batch_size=5, seed=4)
+    assert not np.array_equal(next(other)["x"], first[0])
+
+
+def test_ordered_batches_keep_source_order_and_the_short_tail():
+    xs = [b["x"] for b in tcinput.ordered_batches(_Numbers(), (), batch_size=4)]
+    assert [len(x) for x in xs] == [4, 4, 2]
+    np.testing.assert_array_equal(np.concatenate(xs), np.arange(10))
+
+
 def test_frame_arrays_pickle_as_paths(cached):
     _, frames = cached
     joints = frames["joints"]
