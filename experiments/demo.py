@@ -3,6 +3,10 @@
     make dataset                       # writes the synthetic capture's tfds dataset to data/tfds
     python -m tcjax.main --config=experiments/demo.py --workdir=work/demo
 
+Measured (2 shared CPU cores, load ~5; synthetic capture of 60 frames per take: 1620 training
+frames of which 20 % validate): 6.5 min for all stages; validation MPJPE pvh 169 mm, pvh_tsp
+116 mm, imu_tsp 52 mm, fused 52 mm.
+
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
 machine has two cores); optimisers and learning rates are the paper's. ``arg`` ``runlocal`` gives
 a setting that runs every stage for a couple of steps, for tests and smoke checks:
@@ -25,8 +29,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.lstm.model.update(hidden_size=128)
     config.pvh.train.update(learning_rate=3e-4, batch_size=16, num_steps=600,
                             eval_every_steps=200)
-    config.lstm.train.update(batch_size=64, num_steps=400, eval_every_steps=200)
-    config.fusion.train.update(batch_size=64, num_steps=400, eval_every_steps=200)
+    config.lstm.train.update(batch_size=64, num_steps=800, eval_every_steps=200)
+    # The paper's fusion rate (1e-4) moves a freshly initialised layer slowly; its steps are
+    # cheap (well under a millisecond), so it gets many.
+    config.fusion.train.update(batch_size=64, num_steps=3000, eval_every_steps=500)
     if args.runlocal:
         # XLA's own convolution compiles fastest; the tiny run is all compilation.
         config.pvh.model.update(conv_features=(2, 2, 2, 2), fc_features=(8, 8), conv_impl="xla")
