@@ -4,7 +4,7 @@
     python -m tcjax.main --config=experiments/demo.py --workdir=work/demo
 
 Measured (2 shared CPU cores, load ~5; synthetic capture of 60 frames per take: 1620 training
-frames of which 20 % validate): 6.5 min for all stages; validation MPJPE pvh 169 mm, pvh_tsp
+frames of which 20 % validate): about 6 min for all stages; validation MPJPE pvh 169 mm, pvh_tsp
 116 mm, imu_tsp 52 mm, fused 52 mm.
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
