@@ -99,11 +99,10 @@ def test_winograd_conv_matches_lax_conv_and_its_gradients(m, atol):
         np.testing.assert_allclose(got, want, atol=atol * 5, rtol=1e-4)
 
 
-@pytest.mark.parametrize("kernel, strides, padding", [
-    ((5, 5, 5), (2, 2, 2), ((2, 2),) * 3),       # the paper's Conv1
-    ((3, 2, 3), (1, 2, 3), ((1, 0), (0, 1), (2, 2))),
-])
-def test_patch_conv_matches_lax_conv_and_its_gradients(kernel, strides, padding):
+def test_patch_conv_matches_lax_conv_and_its_gradients():
+    # Uneven kernel, strides and padding per axis; the paper's Conv1 (5³, stride 2, pad 2) runs
+    # through it in test_conv_impls_give_the_same_network_and_shapes.
+    kernel, strides, padding = (5, 3, 2), (2, 1, 3), ((2, 2), (1, 0), (0, 1))
     kx, kw, ky = jax.random.split(jax.random.key(1), 3)
     x = jax.random.normal(kx, (2, 10, 9, 8, 3))
     w = jax.random.normal(kw, (*kernel, 3, 5))

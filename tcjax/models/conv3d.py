@@ -1,21 +1,25 @@
 """3-D convolutions as matrix products, for XLA's CPU backend.
 
-XLA's CPU convolution runs the ConvNet's training step at roughly a third of what the same
-machine's GEMM reaches (benchmarks/convnet_bench.py measures it). Written as dots, the same
-convolutions run at GEMM speed, and for 3x3x3 kernels Winograd's minimal filtering needs several
-times fewer multiplications still. Both are plain jax.numpy, so autodiff derives their gradients,
-which are again dots of the same shapes.
+On 2-core CPUs XLA's own 3-D convolution runs the paper's ConvNet training step at about a
+quarter of the PyTorch peer's speed (benchmarks/convnet_bench.py: 4.1 against 8.2 samples/s).
+These formulations put the work into GEMMs, which XLA runs near the machine's peak:
 
-  * `patch_conv3d` — im2col: the k³ strided slices of the padded input side by side, then one
-    GEMM ``(N·D'·H'·W', k³·C_in) @ (k³·C_in, C_out)``. Any kernel, stride and padding; used for
-    the first layer (5³, stride 2, one input channel), where patches are small.
-  * `winograd_conv3d` — F(m×m×m, 3×3×3) (Lavin & Gray, 2016): tiles of (m+2)³ inputs are
-    transformed, multiplied channel-wise as (m+2)³ independent GEMMs
-    ``(N·tiles, C_in) @ (C_in, C_out)``, and transformed back into m³ outputs each. Stride 1,
-    padding 1 ('SAME') only, which is every 3³ layer of the paper's net.
+  * `patch_conv3d` — im2col: the kd·kh·kw strided slices of the padded input side by side, then
+    one GEMM ``(N·D'·H'·W', k³·C_in) @ (k³·C_in, C_out)``. Any kernel, stride and padding; it
+    computes the first layer (5³, stride 2, one input channel), whose patches are small.
+  * `winograd_conv3d` — F(m³, 3³) minimal filtering (Lavin & Gray, 2016): tiles of (m+2)³
+    inputs are transformed, multiplied channel-wise as (m+2)³ independent GEMMs
+    ``(N·tiles, C_in) @ (C_in, C_out)`` and transformed back into m³ outputs each: 2.7x fewer
+    multiplications than a direct 3³ convolution at m = 5. Stride 1 and padding 1 ('SAME') only,
+    which is every 3³ layer of the paper's net. Its gradient is written out (custom_vjp) in the
+    same transformed domain: the transposed GEMMs on the saved tiles, and the transforms'
+    transposes as interleaves, which autodiff would emit as one padded copy per coefficient
+    (that made the whole training step 1.8x slower).
 
-`conv_general_dilated_fn(impl)` wraps these in lax.conv_general_dilated's signature so that
-flax's `nnx.Conv` keeps its parameters and only the arithmetic changes.
+`conv_general_dilated_fn(impl)` wraps them in lax.conv_general_dilated's signature so that flax's
+`nnx.Conv` keeps its parameters and initialisation and only the arithmetic changes. Results
+agree with lax.conv_general_dilated to float32 rounding (about 1e-5 relative at m = 5);
+tests/test_models.py checks values and gradients.
 """
 
 from __future__ import annotations
@@ -331,8 +335,3 @@ def conv_general_dilated_fn(impl: str) -> Callable[..., jax.Array]:
         return patch_conv3d(lhs, rhs, strides, pads, precision=precision)
 
     return conv
-
-
-def conv_macs(spatial_out: Sequence[int], kernel: Sequence[int], c_in: int, c_out: int) -> int:
-    """Multiply-accumulates of a direct convolution producing ``spatial_out`` per example."""
-    return math.prod(spatial_out) * math.prod(kernel) * c_in * c_out
