@@ -37,8 +37,16 @@ class ColourDistanceParams:
         unit of distance.
       luma_scale: |log luminance ratio| beyond the tolerance that counts as one unit.
       luma_tolerance: |log luminance ratio| forgiven as shadow or lighting (0.4 ≈ a third darker).
-      threshold: distance at which the matte crosses 0.5.
+      threshold: distance at the centre of the sigmoid; the matte crosses 0.5 a little beyond
+        it, where the rescaling from ``noise_floor`` lets it (1.07 with the defaults).
       softness: width of the sigmoid, in distance units (smaller: harder edges).
+      noise_floor: distance up to which the matte is exactly 0; the sigmoid is rescaled to start
+        from 0 there. Sensor and codec noise keep every background pixel a little off the plate
+        (distance ≈ 0.2–0.6 on mp4 frames): without a floor they all get mattes of a few
+        per cent, which a PVH cannot tell from a faint performer and must sample everywhere.
+        Measured on the synthetic capture at 240×136: non-zero matte pixels 99 % (no floor),
+        10 % (0.5), 4.7 % (0.7) for a figure covering 1.5 %; the PVH's time 270, 74, 37 ms
+        per frame set.
       dark_floor: grey levels added to every channel before ratios: chromaticity of near-black
         pixels is noise, and the floor pulls it towards grey.
       chroma_erode_radius: radius (pixels, 0: none) of a grey-level erosion of the chroma distance.
@@ -58,6 +66,7 @@ class ColourDistanceParams:
     luma_tolerance: float = 0.4
     threshold: float = 1.0
     softness: float = 0.2
+    noise_floor: float = 0.7
     dark_floor: float = 10.0
     chroma_erode_radius: int = 1
     gain_compensation: bool = True
@@ -123,6 +132,11 @@ def _luma(images_x3: np.ndarray) -> np.ndarray:
     return images_x3 @ _LUMA_BGR
 
 
+def _luma_planes(bgr: list[np.ndarray]) -> np.ndarray:
+    """BT.601 luma of an image given as its three float32 planes (B, G, R)."""
+    return _LUMA_BGR[0] * bgr[0] + _LUMA_BGR[1] * bgr[1] + _LUMA_BGR[2] * bgr[2]
+
+
 def _brightness_gain(
     frames_TxHxWx3: np.ndarray, plate_HxWx3: np.ndarray, floor: float
 ) -> np.ndarray:
@@ -134,27 +148,44 @@ def _brightness_gain(
 def _colour_distance(frames: np.ndarray, plate: np.ndarray, p: ColourDistanceParams) -> np.ndarray:
     # Decide per pixel first and smooth the matte afterwards: blurring the images instead would
     # smear a high-contrast figure into a halo of false foreground around it.
-    f = frames.astype(np.float32) + p.dark_floor
-    b = plate.astype(np.float32) + p.dark_floor
-    chroma_f = f / f.sum(-1, keepdims=True)
-    chroma_b = b / b.sum(-1, keepdims=True)
-    d_chroma = np.linalg.norm(chroma_f - chroma_b, axis=-1) / p.chroma_scale
+    # Written plane by plane in float32 with OpenCV's exp/log (4-5x NumPy's): reductions over a
+    # trailing axis of 3 and float64 temporaries made this the dataset build's bottleneck.
+    floor = np.float32(p.dark_floor)
+    b = [plane.astype(np.float32) + floor for plane in cv2.split(plate)]
+    b_sum = b[0] + b[1] + b[2]
+    chroma_b = [plane / b_sum for plane in b]
+    log_luma_b = cv2.log(_luma_planes(b))
+    kernel = None
     if p.chroma_erode_radius > 0:
-        # yuv420 video bleeds colour past edges; trust chroma only where a neighbourhood has it.
         r = p.chroma_erode_radius
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        d_chroma = np.stack([cv2.erode(d.astype(np.float32), kernel) for d in d_chroma])
-    log_ratio = np.log(_luma(f)) - np.log(_luma(b))
-    if p.gain_compensation:
-        log_ratio -= np.median(log_ratio.reshape(len(f), -1), axis=1)[:, None, None]
-    d_luma = np.maximum(np.abs(log_ratio) - p.luma_tolerance, 0) / p.luma_scale
-    distance = np.hypot(d_chroma, d_luma)
-    # A sigmoid rescaled so that distance 0 (the plate itself) gives exactly 0.
-    s0 = 1 / (1 + np.exp(p.threshold / p.softness))
-    matte = (1 / (1 + np.exp(-(distance - p.threshold) / p.softness)) - s0) / (1 - s0)
-    matte = matte.astype(np.float32)
-    out = [_gaussian(_morphology(m, p.open_radius, p.close_radius), p.smooth_sigma) for m in matte]
-    return np.clip(np.stack(out), 0, 1)
+    # A sigmoid rescaled so that the noise floor (and anything closer to the plate) gives 0.
+    s0 = np.float32(1 / (1 + np.exp((p.threshold - p.noise_floor) / p.softness)))
+    out = np.empty(frames.shape[:3], np.float32)
+    for t, frame in enumerate(frames):
+        f = [plane.astype(np.float32) + floor for plane in cv2.split(frame)]
+        inv_sum = 1 / (f[0] + f[1] + f[2])
+        d_chroma = sum(
+            np.square(plane * inv_sum - ref) for plane, ref in zip(f, chroma_b, strict=True)
+        )
+        d_chroma = np.sqrt(d_chroma) * np.float32(1 / p.chroma_scale)
+        if kernel is not None:
+            # yuv420 video bleeds colour past edges; trust chroma only where a neighbourhood
+            # has it.
+            d_chroma = cv2.erode(d_chroma, kernel)
+        log_ratio = cv2.log(_luma_planes(f)) - log_luma_b
+        if p.gain_compensation:
+            # The median over every other row and column: the same robust statistic of the
+            # background at a quarter of the cost.
+            log_ratio -= np.median(log_ratio[::2, ::2])
+        d_luma = np.maximum(np.abs(log_ratio) - np.float32(p.luma_tolerance), 0)
+        d_luma *= np.float32(1 / p.luma_scale)
+        distance = cv2.magnitude(d_chroma, d_luma)
+        z = (distance - np.float32(p.threshold)) * np.float32(-1 / p.softness)
+        sigmoid = 1 / (1 + cv2.exp(z))
+        matte = np.maximum((sigmoid - s0) * (1 / (1 - s0)), 0)
+        out[t] = _gaussian(_morphology(matte, p.open_radius, p.close_radius), p.smooth_sigma)
+    return np.clip(out, 0, 1, out=out)
 
 
 def _mog2(frames: np.ndarray, plate: np.ndarray, p: Mog2Params) -> np.ndarray:
@@ -206,6 +237,10 @@ def _make_params(method: str, params: Mapping[str, Any]) -> Any:
     for name in positive:
         if name in fields and not getattr(out, name) > 0:
             raise ValueError(f"{name}: expected a positive number, got {getattr(out, name)!r}")
+    if method == "colour_distance" and not out.noise_floor < out.threshold:
+        raise ValueError(
+            f"noise_floor: expected below threshold ({out.threshold!r}), got {out.noise_floor!r}"
+        )
     return out
 
 

@@ -130,6 +130,20 @@ def test_empty_scene_gives_empty_matte():
         assert (matte > 0.5).sum() == 0 and matte.mean() < 0.03, method
 
 
+def test_background_noise_gives_exact_zeros():
+    # A PVH skips what a view sees as exactly 0; noise must not leave the background at a few
+    # per cent everywhere.
+    plate = textured_plate()
+    frame, truth = render(plate, seed=5, shadow=False)
+    background = ~cv2.dilate(truth.astype(np.uint8), np.ones((11, 11), np.uint8)).astype(bool)
+    floored = matting.soft_matte(frame, plate)
+    assert (floored[background] == 0).mean() > 0.99
+    unfloored = matting.soft_matte(frame, plate, noise_floor=0.0)
+    assert (unfloored[background] == 0).mean() < 0.5
+    # The floor costs the figure little.
+    assert iou(floored, truth) > iou(unfloored, truth) - 0.03
+
+
 def test_params_change_the_result():
     plate = textured_plate()
     frame, _ = render(plate, seed=4)
@@ -157,6 +171,8 @@ def test_errors_name_the_argument():
         matting.soft_matte(frame, plate, var_threshold=16)
     with pytest.raises(ValueError, match="softness: expected a positive number"):
         matting.soft_matte(frame, plate, softness=0.0)
+    with pytest.raises(ValueError, match=r"noise_floor: expected below threshold \(1.0\)"):
+        matting.soft_matte(frame, plate, noise_floor=1.0)
     with pytest.raises(ValueError, match="open_radius: expected a non-negative integer"):
         matting.soft_matte(frame, plate, "mog2", open_radius=1.5)
     with pytest.raises(ValueError, match="detect_shadows: expected a bool"):
