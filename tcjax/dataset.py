@@ -247,6 +247,72 @@ def rest_offsets(
     return np.median(per_frame, axis=0).astype(np.float32)
 
 
+CALIBRATION_SEQUENCES = ("rom1", "rom2", "rom3")
+"""The takes a subject's skeleton is measured from: range-of-motion trials, as a Vicon subject
+calibration uses, and never a test sequence of ``PROTOCOL``."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SubjectSkeleton:
+    """One subject's rest bone offsets and where they came from.
+
+    Attributes:
+      offsets: (J, 3) float32 metres, ``rest_offsets`` of the calibration takes' frames together.
+      source: 'rom1+rom2+rom3' (the subject's own takes), 'mean of s1, s2' (no take of its own:
+        the mean of the subjects that have them) or 'default' (no subject has any:
+        ``TOTALCAPTURE_21.offsets``).
+    """
+
+    offsets: np.ndarray
+    source: str
+
+
+def subject_skeletons(
+    index: tc.CaptureIndex, subjects: Iterable[int]
+) -> dict[int, SubjectSkeleton]:
+    """Each subject's skeleton from its ``CALIBRATION_SEQUENCES`` (ground truth of those takes
+    only, so no test frame's ground truth reaches the IMU stream). A subject without any takes
+    the mean over those with them, and with none at all the default skeleton; both are logged.
+
+    Raises ``FormatError`` naming the file when a calibration take's ground truth is corrupt.
+    """
+    subjects = sorted(set(subjects))
+    measured: dict[int, SubjectSkeleton] = {}
+    for subject in subjects:
+        takes = [e for e in index.sequences
+                 if e.subject == subject and e.sequence in CALIBRATION_SEQUENCES
+                 and "gt_pos" in e.files and "gt_ori" in e.files]  # fmt: skip
+        if not takes:
+            continue
+        joints = [tc.read_vicon_positions(e.path("gt_pos")).joints_TxJx3 for e in takes]
+        quats = [tc.read_vicon_orientations(e.path("gt_ori")).quat_wxyz_TxJx4 for e in takes]
+        for e, j, q in zip(takes, joints, quats, strict=True):
+            if len(j) != len(q):
+                raise tc.FormatError(
+                    e.path("gt_ori"), None,
+                    f"{len(q)} frames, but {e.path('gt_pos').name} has {len(j)}",
+                )  # fmt: skip
+        offsets = rest_offsets(np.concatenate(joints), np.concatenate(quats),
+                               TOTALCAPTURE_21.parents)  # fmt: skip
+        measured[subject] = SubjectSkeleton(offsets, "+".join(e.sequence for e in takes))
+    out = dict(measured)
+    for subject in subjects:
+        if subject in out:
+            continue
+        if measured:
+            offsets = np.mean([m.offsets for m in measured.values()], axis=0).astype(np.float32)
+            source = "mean of " + ", ".join(f"s{s}" for s in sorted(measured))
+        else:
+            offsets, source = TOTALCAPTURE_21.offsets.astype(np.float32), "default"
+        logger.warning(
+            "s%d has no calibration take (%s) in %s: its skeleton is the %s",
+            subject, "/".join(CALIBRATION_SEQUENCES), index.root,
+            source if source == "default" else source.replace("mean", "mean skeleton"),
+        )  # fmt: skip
+        out[subject] = SubjectSkeleton(offsets, source)
+    return out
+
+
 def matte_size(height: int, width: int, matte_width: int) -> tuple[int, int]:
     """(h, w) of the working mattes for ``height × width`` images: width ``min(width,
     matte_width)``, the height keeping the aspect ratio (at least 1 pixel)."""
@@ -378,7 +444,6 @@ def _read_motion(
     per_sequence = {
         "imu_bone_wxyz": bone.quat_wxyz_Sx4,
         "imu_ref_wxyz": ref.quat_wxyz_Sx4,
-        "bone_offsets": rest_offsets(joints, joint_quat, TOTALCAPTURE_21.parents),
     }
     return per_frame, per_sequence
 
@@ -495,12 +560,14 @@ def fill_missing_centres(centres_Tx3: np.ndarray, previous_3: np.ndarray) -> np.
 def build_sequence(
     entry: tc.SequenceEntry,
     calibration: Path,
+    skeleton: SubjectSkeleton,
     options: BuildOptions,
     out_dir: Path,
     progress: Callable[[int], None] | None = None,
 ) -> BuiltSequence:
     """Reads, aligns and processes one sequence into ``out_dir`` (created, in an existing parent;
-    one .npy per per-frame key). ``progress(n)`` is called after each chunk of ``n`` frame sets.
+    one .npy per per-frame key). ``skeleton`` is the subject's (``subject_skeletons``): the
+    example's ``bone_offsets``. ``progress(n)`` is called after each chunk of ``n`` frame sets.
 
     Raises ``FormatError`` naming the file when an input file is missing or corrupt.
     """
@@ -520,6 +587,7 @@ def build_sequence(
         raise tc.FormatError(entry.directory, None, f"no frames left after alignment {lengths}")
 
     per_frame, constants = _read_motion(entry, alignment.slices)
+    constants["bone_offsets"] = np.asarray(skeleton.offsets, np.float32)
     H, W = int(cams[0].height), int(cams[0].width)
     hw = matte_size(H, W, options.matte_width)
     scaled = [cameras_lib.scale_image(c, hw[1] / W, hw[0] / H) for c in cams]
@@ -575,6 +643,7 @@ def build_sequence(
         "align_policy": alignment.policy,
         "dropped_frames": dict(alignment.dropped),
         "mattes": source if source == "given" else f"clean_plate:{options.matting_method}",
+        "skeleton": skeleton.source,
         "frames_without_performer": missing_centres,
     }
     return BuiltSequence(entry.subject, entry.sequence, T, out_dir, constants, report)
@@ -649,6 +718,7 @@ def _report_to_parent(n: int) -> None:
 def _build_reporting(
     entry: tc.SequenceEntry,
     calibration: Path,
+    skeleton: SubjectSkeleton,
     options: BuildOptions,
     out_dir: Path,
     progress: Callable[[int], None] | None = None,
@@ -658,7 +728,7 @@ def _build_reporting(
     if progress is None and _PROGRESS is not None:
         progress = _report_to_parent
     try:
-        return build_sequence(entry, calibration, options, out_dir, progress=progress)
+        return build_sequence(entry, calibration, skeleton, options, out_dir, progress=progress)
     except Exception as e:  # any failure, so that it names the sequence wherever it was raised
         raise SequenceBuildError(f"{sequence_label(entry)}: {type(e).__name__}: {e}") from e
 
@@ -678,6 +748,7 @@ class SequenceStore:
 
     Args:
       calibration: the capture's ``calibration.cal``.
+      skeletons: subject → its skeleton (``subject_skeletons``), for every subject built.
       options: how frames become examples.
       scratch_dir: where built sequences wait to be written (created; removed by ``close``).
       uses: sequence label → how many splits will ask for it; a sequence is deleted from scratch
@@ -688,6 +759,7 @@ class SequenceStore:
     def __init__(
         self,
         calibration: Path,
+        skeletons: Mapping[int, SubjectSkeleton],
         options: BuildOptions,
         scratch_dir: Path,
         uses: Mapping[str, int],
@@ -696,6 +768,7 @@ class SequenceStore:
         if num_workers < 1:
             raise ValueError(f"num_workers: expected at least 1, got {num_workers}")
         self.calibration = Path(calibration)
+        self.skeletons = dict(skeletons)
         self.options = options
         self.scratch_dir = Path(scratch_dir)
         self.num_workers = num_workers
@@ -732,6 +805,12 @@ class SequenceStore:
         if self._uses[label] <= 0:
             shutil.rmtree(self._built.pop(label).directory, ignore_errors=True)
 
+    def _skeleton(self, entry: tc.SequenceEntry) -> SubjectSkeleton:
+        if entry.subject not in self.skeletons:
+            raise ValueError(f"skeletons: no skeleton for s{entry.subject} (have "
+                             f"{sorted(self.skeletons)})")
+        return self.skeletons[entry.subject]
+
     def _out_dir(self, entry: tc.SequenceEntry) -> Path:
         return self.scratch_dir / f"s{entry.subject}_{entry.sequence}"
 
@@ -749,8 +828,9 @@ class SequenceStore:
             if workers <= 1:
                 for entry in todo:
                     yield _build_reporting(
-                        entry, self.calibration, self.options, self._out_dir(entry), bar.update
-                    )
+                        entry, self.calibration, self._skeleton(entry), self.options,
+                        self._out_dir(entry), bar.update,
+                    )  # fmt: skip
             else:
                 yield from self._build_in_pool(todo, workers, bar)
 
@@ -780,6 +860,7 @@ class SequenceStore:
                             _build_reporting,
                             entry,
                             self.calibration,
+                            self._skeleton(entry),
                             self.options,
                             self._out_dir(entry),
                         )

@@ -199,6 +199,63 @@ def _entry(root: Path, subject: int, sequence: str) -> tc.SequenceEntry:
     return tc.index_capture(root).get(subject, sequence)
 
 
+def _skeleton(root: Path, subject: int) -> dataset.SubjectSkeleton:
+    return dataset.subject_skeletons(tc.index_capture(root), [subject])[subject]
+
+
+def _scale_ground_truth(directory: Path, factor: float) -> None:
+    """Rewrites a sequence's Vicon positions scaled about the origin (a taller subject)."""
+    path = directory / "gt_skel_gbl_pos.txt"
+    pos = tc.read_vicon_positions(path)
+    tc.write_vicon_positions(path, pos.joints_TxJx3 * factor, pos.names)
+
+
+def test_skeletons_come_from_range_of_motion_takes_only(capture, tmp_path):
+    """s1's skeleton is measured on its rom1; s4 (no rom take) gets the mean of the measured
+    subjects; changing a test sequence's ground truth changes neither, nor the example's
+    ``bone_offsets`` built from it: nothing at test time reads the test frames' ground truth."""
+    index = tc.index_capture(capture)
+    skeletons = dataset.subject_skeletons(index, [4, 1])
+    assert skeletons[1].source == "rom1" and skeletons[4].source == "mean of s1"
+    rom = index.get(1, "rom1")
+    expected = dataset.rest_offsets(
+        tc.read_vicon_positions(rom.path("gt_pos")).joints_TxJx3,
+        tc.read_vicon_orientations(rom.path("gt_ori")).quat_wxyz_TxJx4,
+        TOTALCAPTURE_21.parents,
+    )
+    np.testing.assert_allclose(skeletons[1].offsets, expected, atol=1e-6)
+    np.testing.assert_allclose(skeletons[4].offsets, expected, atol=1e-6)
+    # The offsets are the subject's bones, not a generic skeleton.
+    assert np.abs(expected - TOTALCAPTURE_21.offsets).max() > 1e-3
+
+    _scale_ground_truth(capture / "s4" / "acting3", 1.3)
+    _scale_ground_truth(capture / "s1" / "walking2", 1.3)
+    after = dataset.subject_skeletons(tc.index_capture(capture), [1, 4])
+    for subject in (1, 4):
+        np.testing.assert_array_equal(after[subject].offsets, skeletons[subject].offsets)
+    built = dataset.build_sequence(
+        _entry(capture, 4, "acting3"), capture / "calibration.cal", after[4], MATTES,
+        tmp_path / "s",
+    )  # fmt: skip
+    np.testing.assert_array_equal(built.constants["bone_offsets"], skeletons[4].offsets)
+    assert built.report["skeleton"] == "mean of s1"
+
+    # The rom take scaled: the skeleton follows it (it is what the offsets are measured on).
+    _scale_ground_truth(capture / "s1" / "rom1", 1.3)
+    scaled = _skeleton(capture, 1)
+    np.testing.assert_allclose(scaled.offsets, 1.3 * skeletons[1].offsets, rtol=1e-4, atol=1e-6)
+
+
+def test_without_any_calibration_take_the_skeleton_is_the_default(capture):
+    shutil.rmtree(capture / "s1" / "rom1")
+    skeletons = dataset.subject_skeletons(tc.index_capture(capture), [1, 4])
+    for subject in (1, 4):
+        assert skeletons[subject].source == "default"
+        np.testing.assert_array_equal(
+            skeletons[subject].offsets, TOTALCAPTURE_21.offsets.astype(np.float32)
+        )
+
+
 def _builder(data_dir: Path, config: str = "mattes", num_workers: int = 1):
     from data_pipelines.total_capture.total_capture_dataset_builder import Builder
 
@@ -224,7 +281,9 @@ def test_mattes_align_streams_and_match_the_cameras(capture, tmp_path):
     tc.write_xsens(entry.path("imu"), imu.quat_wxyz_TxSx4[:4], imu.acc_TxSx3[:4])
     entry = _entry(capture, 1, "rom1")
 
-    built = dataset.build_sequence(entry, capture / "calibration.cal", MATTES, tmp_path / "s")
+    built = dataset.build_sequence(
+        entry, capture / "calibration.cal", _skeleton(capture, 1), MATTES, tmp_path / "s"
+    )
     assert built.num_frames == 4
     report = built.report
     assert report["stream_frames"]["imu"] == 4 and report["stream_frames"]["cam1"] == 5
@@ -254,7 +313,8 @@ def test_a_missing_file_is_named(capture, tmp_path):
     (capture / "s4" / "acting3" / "s4_acting3_Xsens.sensors").unlink()
     with pytest.raises(tc.FormatError, match=r"s4_acting3_Xsens\.sensors: file not found"):
         dataset.build_sequence(
-            _entry(capture, 4, "acting3"), capture / "calibration.cal", MATTES, tmp_path / "s"
+            _entry(capture, 4, "acting3"), capture / "calibration.cal", _skeleton(capture, 4),
+            MATTES, tmp_path / "s",
         )
 
 
@@ -262,7 +322,8 @@ def test_a_missing_clean_plate_is_named(capture, tmp_path):
     (capture / "clean_plates" / "cam3.png").unlink()
     with pytest.raises(tc.FormatError, match=r"cam3\.png: missing clean plate of camera 3"):
         dataset.build_sequence(
-            _entry(capture, 1, "rom1"), capture / "calibration.cal", MATTES, tmp_path / "s"
+            _entry(capture, 1, "rom1"), capture / "calibration.cal", _skeleton(capture, 1),
+            MATTES, tmp_path / "s",
         )
 
 
@@ -310,7 +371,8 @@ def test_worker_processes_build_what_this_process_builds(capture, tmp_path):
     labels = {dataset.sequence_label(e): 1 for e in entries}
     stores = {
         n: dataset.SequenceStore(
-            index.calibration, MATTES, tmp_path / f"scratch{n}", labels, num_workers=n
+            index.calibration, dataset.subject_skeletons(index, (1, 4)), MATTES,
+            tmp_path / f"scratch{n}", labels, num_workers=n,
         )
         for n in (1, 2)
     }
@@ -385,9 +447,11 @@ out["skipped"] = metadata["skipped_sequences"]
 from pathlib import Path
 from tcjax import dataset, pvh
 from tcjax.formats import totalcapture as tc
+index = tc.index_capture(manual_dir)
 built = dataset.build_sequence(
-    tc.index_capture(manual_dir).get(4, "acting3"), Path(manual_dir) / "calibration.cal",
-    dataset.BuildOptions(output="mattes"), Path(data_dir) / "mattes_scratch")
+    index.get(4, "acting3"), Path(manual_dir) / "calibration.cal",
+    dataset.subject_skeletons(index, [4])[4], dataset.BuildOptions(output="mattes"),
+    Path(data_dir) / "mattes_scratch")
 matte_examples = [ex for _, ex in dataset.frame_examples(built)]
 volumes = np.asarray(pvh.pvh_volume(
     np.stack([ex["mattes"] for ex in matte_examples]),

@@ -131,8 +131,13 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             dataset.sequence_label(e) for entries in members.values() for e in entries
         )
         # Scratch inside tfds's incomplete directory: an interrupted build leaves it only there.
+        # Each subject's skeleton from its range-of-motion takes, before any sequence is built.
+        skeletons = dataset.subject_skeletons(
+            index, {e.subject for entries in members.values() for e in entries}
+        )
         self._store = dataset.SequenceStore(
             index.calibration,
+            skeletons,
             self.options,
             epath.Path(self.data_dir) / "scratch",
             uses,
