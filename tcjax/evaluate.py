@@ -465,8 +465,6 @@ def capture_frames(
     if not usable:
         logger.warning("no camera frames drawn: %s has no video", entry.directory)
         return None
-    # The first cameras, not a spread round the ring: report.draw_skeletons_on_frames labels
-    # tiles by column (cam 1, 2, ...), which is then the camera's own number.
     cams = usable[:num_cameras]
     images = []
     for k in cams:
@@ -540,7 +538,7 @@ def make_pictures(
                 out_dir / "skeletons_on_frames.png",
                 labels_F=[f"S{subject} {sequence} #{f} {report.STREAM_NAMES[estimate]}"
                           for f in one.frame_N[shown]],
-                tile_width=360))
+                tile_width=360, camera_numbers=numbers))
             logger.info("skeletons drawn on cameras %s", numbers)
     if source_fn is not None:
         mid = len(one) // 2

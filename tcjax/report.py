@@ -462,6 +462,7 @@ def draw_skeletons_on_frames(
     parents: Sequence[int] = TOTALCAPTURE_21.parents,
     labels_F: Sequence[str] | None = None,
     tile_width: int = 480,
+    camera_numbers: Sequence[int] | None = None,
 ) -> Path:
     """A grid PNG, rows = F frames, columns = C cameras: ground truth (``TRUTH_BGR``) and the
     estimate (``ESTIMATE_BGR``, drawn on top) over each camera's frame; a colour key top right.
@@ -470,7 +471,8 @@ def draw_skeletons_on_frames(
     ``cameras`` (C of them) were calibrated for; joints in world metres. Each tile is resized to at
     most ``tile_width`` pixels wide BEFORE drawing (with ``cameras.scale_image``), so lines stay
     sharp; tile (f, c) then starts at pixel row ``f·h``, column ``c·w`` of the PNG. ``labels_F``
-    (e.g. ``'S4 walking2 #120'``) are written in each row's first tile.
+    (e.g. ``'S4 walking2 #120'``) are written in each row's first tile, and each tile is labelled
+    with its camera's number from ``camera_numbers`` (C of them; default 1..C).
     """
     images = _as_bgr_frames(images_FxCxHxWx3, "images_FxCxHxWx3")
     num_frames, num_cams = images.shape[:2]
@@ -488,6 +490,9 @@ def draw_skeletons_on_frames(
     estimate = _check_joints(estimate_FxJx3, "estimate_FxJx3", truth.shape)
     if labels_F is not None and len(labels_F) != num_frames:
         raise ValueError(f"labels_F: expected {num_frames} labels, got {len(labels_F)}")
+    numbers = list(range(1, num_cams + 1)) if camera_numbers is None else list(camera_numbers)
+    if len(numbers) != num_cams:
+        raise ValueError(f"camera_numbers: expected {num_cams} numbers, got {len(numbers)}")
     scale = min(1.0, tile_width / cameras.width)
     scaled = scale_image(cameras, scale)
     size = (scaled.width, scaled.height)
@@ -500,7 +505,9 @@ def draw_skeletons_on_frames(
             # Truth a little thicker, so it still shows where the estimate lies on it.
             tile = draw_skeleton(tile, cam, truth[f], parents, TRUTH_BGR, thickness=3)
             tile = draw_skeleton(tile, cam, estimate[f], parents, ESTIMATE_BGR, thickness=2)
-            text = f"cam {c + 1}" if labels_F is None or c else f"{labels_F[f]}  cam {c + 1}"
+            text = f"cam {numbers[c]}"
+            if labels_F is not None and c == 0:
+                text = f"{labels_F[f]}  {text}"
             cv2.putText(
                 tile, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
             )

@@ -239,6 +239,25 @@ def test_skeleton_overlay_follows_the_tile_scale(tmp_path):
         np.testing.assert_array_equal(grid[v, 160 + u], report.TRUTH_BGR)
 
 
+def test_tiles_are_labelled_with_the_cameras_own_numbers(tmp_path):
+    cams = _rig()
+    truth = np.array([[[0.0, 1.4, 0.0], [0.3, 1.0, 0.1], [0.4, 0.6, 0.0]]])
+    images = np.zeros((1, 2, 240, 320), np.uint8)
+
+    def label_region(numbers, name):
+        path = report.draw_skeletons_on_frames(
+            images, cams, truth, truth, tmp_path / name, parents=CHAIN, tile_width=160,
+            camera_numbers=numbers,
+        )  # fmt: skip
+        return _read_png(path)[:24, :160]
+
+    default = label_region(None, "default.png")
+    np.testing.assert_array_equal(label_region([1, 2], "same.png"), default)
+    assert not np.array_equal(label_region([3, 7], "other.png"), default)
+    with pytest.raises(ValueError, match="camera_numbers: expected 2 numbers, got 1"):
+        label_region([3], "bad.png")
+
+
 def test_draw_skeleton_skips_joints_behind_the_camera():
     cam = report._camera_at(_rig(), 0)  # at z = 4 looking toward −z
     image = np.zeros((240, 320, 3), np.uint8)
