@@ -11,7 +11,9 @@ TORCH_VENV ?= .venv-torch
 # The pipeline's places. DATA is a TotalCapture root: the synthetic one by default, or a real
 # download (`make dataset DATA=/path/to/TotalCapture`).
 SYNTH_DIR  ?= data/synth
-SYNTH_ARGS ?= --subjects 5 --frames 200 --width 480 --height 270 --seed 0
+# The demo's capture: 5 subjects × 12 takes × 40 frames, 8 cameras at 240×136 (the width of the
+# dataset's working mattes), sized so that `make demo` fits in 10 minutes on 2 cores.
+SYNTH_ARGS ?= --subjects 5 --frames 40 --width 240 --height 136 --seed 0
 DATA       ?= $(SYNTH_DIR)
 TFDS_DIR   ?= data/tfds
 CONFIG     ?= experiments/demo.py
@@ -21,6 +23,11 @@ RESULTS    ?= results/$(EXPERIMENT)
 ARGS       ?=
 
 install: $(STAMP)
+
+# JAX's persistent compilation cache for the pipeline's steps: a rerun after a change (a new
+# config, another dataset) skips the compilations it has seen.
+JAX_CACHE ?= $(CURDIR)/.cache/jax
+synth dataset train sweep eval demo: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
 # dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the

@@ -69,11 +69,11 @@ def base_config() -> ml_collections.ConfigDict:
     ))
     config.lstm = ml_collections.ConfigDict(dict(
         look_back=5,
-        model=dict(hidden_size=1024, num_layers=2),
+        model=dict(hidden_size=1024, num_layers=2, residual=True),
         train=train_config(learning_rate=1e-3),
     ))
     config.fusion = ml_collections.ConfigDict(dict(
-        model=dict(hidden_size=64),
+        model=dict(hidden_size=64, residual=True),
         train=train_config(learning_rate=1e-4),
     ))
     return config

@@ -25,9 +25,13 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     args = parse_arg(arg, runlocal=False)
     config = base_config()
     config.data.val_fraction = 0.2
-    config.pvh.model.update(conv_features=(8, 16, 16, 16), fc_features=(128, 128))
+    # Narrow layers and few steps: at the paper's rate (1e-4) or 3e-4 the ConvNet is still at the
+    # mean pose after 600 steps (validation 170 mm, the mean pose's own error), and 50 % dropout
+    # on 16 channels slows it further (400 steps: 146 mm with 0.5, 136 mm with 0.1, at 1e-3).
+    config.pvh.model.update(conv_features=(8, 16, 16, 16), fc_features=(128, 128),
+                            dropout_rate=0.1)
     config.lstm.model.update(hidden_size=128)
-    config.pvh.train.update(learning_rate=3e-4, batch_size=16, num_steps=600,
+    config.pvh.train.update(learning_rate=1e-3, batch_size=16, num_steps=600,
                             eval_every_steps=200)
     config.lstm.train.update(batch_size=64, num_steps=800, eval_every_steps=200)
     # The paper's fusion rate (1e-4) moves a freshly initialised layer slowly; its steps are

@@ -133,8 +133,12 @@ def test_conv_impls_give_the_same_network_and_shapes():
         np.testing.assert_allclose(out, outs[0], rtol=1e-4, atol=1e-5)
 
 
-def test_temporal_lstm_shapes_and_reads_the_whole_window():
-    lstm = models.TemporalLSTM(4, hidden_size=8, num_layers=2, rngs=nnx.Rngs(0))
+@pytest.mark.parametrize("residual", [False, True])
+def test_temporal_lstm_shapes_and_reads_the_whole_window(residual):
+    lstm = models.TemporalLSTM(4, hidden_size=8, num_layers=2, residual=residual,
+                               rngs=nnx.Rngs(0))
+    # A trained read-out (the residual one starts at zero and would hide the recurrence).
+    lstm.readout.kernel[...] = jax.random.normal(jax.random.key(1), lstm.readout.kernel.shape)
     x = jax.random.normal(jax.random.key(0), (3, 5, 12))
     y = _apply(lstm, x)
     assert y.shape == (3, 4, 3)
@@ -147,10 +151,30 @@ def test_temporal_lstm_shapes_and_reads_the_whole_window():
         lstm(x[..., :9])
 
 
-def test_fusion_and_average_fusion():
+def test_residual_models_start_as_their_baselines():
+    """Untrained, the residual TSP model returns the window's last estimate and the residual
+    fusion the streams' average; the plain forms do neither."""
+    x = jax.random.normal(jax.random.key(0), (3, 5, 12))
+    last = x[:, -1].reshape(3, 4, 3)
+    residual = models.TemporalLSTM(4, hidden_size=8, rngs=nnx.Rngs(0))
+    np.testing.assert_allclose(_apply(residual, x), last, rtol=1e-6)
+    plain = models.TemporalLSTM(4, hidden_size=8, residual=False, rngs=nnx.Rngs(0))
+    assert np.abs(_apply(plain, x) - last).max() > 0.1
+
+    kv, ki = jax.random.split(jax.random.key(1))
+    vision, imu = jax.random.normal(kv, (4, 6, 3)), jax.random.normal(ki, (4, 6, 3))
+    average = models.average_fusion(vision, imu)
+    fused = models.Fusion(6, rngs=nnx.Rngs(0))(vision, imu)
+    np.testing.assert_allclose(fused, average, rtol=1e-6)
+    fused_plain = models.Fusion(6, residual=False, rngs=nnx.Rngs(0))(vision, imu)
+    assert np.abs(fused_plain - average).max() > 0.1
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_fusion_and_average_fusion(residual):
     kv, ki = jax.random.split(jax.random.key(0))
     vision, imu = jax.random.normal(kv, (4, 6, 3)), jax.random.normal(ki, (4, 6, 3))
-    fusion = models.Fusion(6, hidden_size=64, rngs=nnx.Rngs(0))
+    fusion = models.Fusion(6, hidden_size=64, residual=residual, rngs=nnx.Rngs(0))
     assert fusion(vision, imu).shape == (4, 6, 3)
     assert _params(fusion) == (36 * 64 + 64) + (64 * 18 + 18)
     np.testing.assert_allclose(models.average_fusion(vision, imu), (vision + imu) / 2)

@@ -20,15 +20,22 @@ class TemporalLSTM(nnx.Module):
     The current frame's joints are read out from the top layer's hidden state after the last
     (most recent) step of the window. Carries start at zero for every window.
 
+    With ``residual`` the read-out is a correction added to the window's last estimate, and
+    starts at zero: the model begins as the per-frame stream and learns what the past frames
+    add. The paper does not say how its read-out is parametrised; the plain form has to learn
+    the identity first, and in the demo's few hundred steps it lost most of the IMU stream's
+    root-relative accuracy doing so (11 → 45 mm), so residual is the default.
+
     Args:
       num_joints: J; inputs and outputs hold 3·J coordinates per frame.
       hidden_size: LSTM cells per layer (1024 in the paper).
       num_layers: stacked LSTM layers (2 in the paper).
+      residual: read out a correction to the last estimate (zero-initialised), not the joints.
       rngs: parameter initialisation.
     """
 
     def __init__(self, num_joints: int, *, hidden_size: int = 1024, num_layers: int = 2,
-                 rngs: nnx.Rngs):
+                 residual: bool = True, rngs: nnx.Rngs):
         if num_layers < 1:
             raise ValueError(f"num_layers: expected at least 1, got {num_layers}")
         self.num_joints = num_joints
@@ -38,7 +45,9 @@ class TemporalLSTM(nnx.Module):
         self.layers = nnx.List([
             nnx.RNN(nnx.OptimizedLSTMCell(w_in, w_out, rngs=rngs), rngs=False)
             for w_in, w_out in zip(widths[:-1], widths[1:], strict=True)])
-        self.readout = nnx.Linear(hidden_size, 3 * num_joints, rngs=rngs)
+        self.residual = residual
+        init = nnx.initializers.zeros_init() if residual else nnx.initializers.lecun_normal()
+        self.readout = nnx.Linear(hidden_size, 3 * num_joints, kernel_init=init, rngs=rngs)
 
     def __call__(self, estimates_BxTxF: jax.Array, *, rngs: nnx.Rngs | None = None) -> jax.Array:
         """The current frame's joints_BxJx3 from the last T per-frame estimates.
@@ -59,4 +68,7 @@ class TemporalLSTM(nnx.Module):
         for layer in self.layers:
             zeros_BxH = jnp.zeros((batch, self.hidden_size), h_BxTxH.dtype)
             h_BxTxH = layer(h_BxTxH, initial_carry=(zeros_BxH, zeros_BxH))
-        return self.readout(h_BxTxH[:, -1]).reshape(batch, self.num_joints, 3)
+        out_BxF = self.readout(h_BxTxH[:, -1])
+        if self.residual:
+            out_BxF = out_BxF + estimates_BxTxF[:, -1]
+        return out_BxF.reshape(batch, self.num_joints, 3)
