@@ -27,7 +27,8 @@ def _metric(metrics: dict[str, float]) -> float:
 
 
 class StageCheckpoints:
-    """Checkpoints of one training stage in ``directory`` (created when missing)."""
+    """Checkpoints of one training stage in ``directory`` (created when missing; a relative path
+    is taken from the current directory, as orbax wants absolute ones)."""
 
     def __init__(self, directory: str | os.PathLike):
         preservation = policies.AnyPreservationPolicy([
@@ -41,7 +42,7 @@ class StageCheckpoints:
             preservation_policy=preservation,
             enable_async_checkpointing=False,
         )
-        self.manager = ocp.CheckpointManager(os.fspath(directory), options=options)
+        self.manager = ocp.CheckpointManager(os.path.abspath(directory), options=options)
 
     def latest_step(self) -> int | None:
         return self.manager.latest_step()

@@ -11,6 +11,7 @@ import types
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -175,6 +176,18 @@ def test_a_nan_loss_stops_the_run_naming_the_step(tmp_path):
     assert StageCheckpoints(tmp_path / "checkpoints").latest_step() is None
     kept = np.load(tmp_path / "nonfinite_batch_step1.npz")
     assert kept["volume"].shape == (2, 30, 30, 30) and np.isnan(kept["targets"]).all()
+
+
+def test_checkpoints_in_a_relative_directory(tmp_path, monkeypatch):
+    # `make train` passes --workdir=work/<experiment>; orbax refuses relative paths.
+    monkeypatch.chdir(tmp_path)
+    checkpoints = StageCheckpoints("work/demo/pvh/checkpoints")
+    state = {"w": jnp.arange(3.0)}
+    checkpoints.save(1, state, 12.5)
+    assert checkpoints.latest_step() == 1 and checkpoints.best_metric() == 12.5
+    np.testing.assert_array_equal(checkpoints.restore(1, state)["w"], state["w"])
+    checkpoints.close()
+    assert (tmp_path / "work" / "demo" / "pvh" / "checkpoints" / "1").is_dir()
 
 
 def test_batch_size_must_split_over_devices(tmp_path):
