@@ -84,8 +84,13 @@ $(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/dataset.py tcjax/pvh.py tcjax/m
 		--config pvh --workers $(WORKERS) --overwrite
 	touch $@
 
+# A finished run whose inputs changed (the dataset, the config, the training code) is redone
+# from scratch: its checkpoints would otherwise read as done. An unfinished one resumes.
 train: $(TRAIN_STAMP)
-$(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG)))
+$(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG))) experiments/__init__.py \
+		tcjax/main.py tcjax/train.py tcjax/input.py tcjax/checkpoint.py tcjax/imu.py \
+		tcjax/kinematics.py $(wildcard tcjax/models/*.py)
+	if [ -e $@ ]; then rm -rf $(WORKDIR); fi
 	$(PY) -m tcjax.main --config=$(CONFIG) --workdir=$(WORKDIR) \
 		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
 	touch $@
@@ -94,10 +99,11 @@ sweep: $(DATASET_STAMP)
 	$(PY) -m tcjax.sweep --config=$(CONFIG) --workdir=$(WORKDIR)_sweep -- \
 		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
 
+# The evaluation is printed once, by `eval`, whether it was just computed or is up to date.
 eval: $(EVAL_STAMP)
 	@cat $(RESULTS)/evaluation.md
 $(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/report.py
 	$(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) --capture=$(DATA) \
-		--config=$(CONFIG) --data_dir=$(TFDS_DIR)
+		--config=$(CONFIG) --data_dir=$(TFDS_DIR) > /dev/null
 
 demo: eval
