@@ -8,14 +8,17 @@ TORCH_VENV ?= .venv-torch
 
 .PHONY: install test lint bench synth dataset train sweep eval demo
 
-# The pipeline's places. DATA is a TotalCapture root: the synthetic one by default, or a real
-# download (`make dataset DATA=/path/to/TotalCapture`).
+# The pipeline's places. DATA is a TotalCapture root: a real download
+# (`make dataset DATA=/path/to/TotalCapture`, remembered in DATA_MEMO, so that the `make train`
+# and `make eval` after it use it without repeating DATA), else the synthetic capture.
 SYNTH_DIR  ?= data/synth
 # The demo's capture: 5 subjects × 12 takes × 40 frames, 8 cameras at 240×136 (the width of the
 # dataset's working mattes), sized so that `make demo` fits in 10 minutes on 2 cores.
 SYNTH_ARGS ?= --subjects 5 --frames 40 --width 240 --height 136 --seed 0
-DATA       ?= $(SYNTH_DIR)
-TFDS_DIR   ?= data/tfds
+DATA_MEMO  := data/.last-capture
+DATA       ?= $(or $(shell cat $(DATA_MEMO) 2>/dev/null),$(SYNTH_DIR))
+# One tfds directory per capture: building one never overwrites another.
+TFDS_DIR   ?= data/tfds/$(notdir $(abspath $(DATA)))
 CONFIG     ?= experiments/demo.py
 EXPERIMENT := $(basename $(notdir $(firstword $(subst :, ,$(CONFIG)))))
 WORKDIR    ?= work/$(EXPERIMENT)
@@ -62,7 +65,7 @@ bench: $(STAMP) $(TORCH_VENV)/.installed-stamp
 # --- the pipeline: capture → tfds dataset → training → evaluation ------------------------------
 # Each step leaves a stamp, so a rerun redoes only what its inputs changed.
 SYNTH_STAMP   := $(SYNTH_DIR)/.complete
-DATASET_STAMP := $(TFDS_DIR)/.complete-$(subst /,_,$(DATA))
+DATASET_STAMP := $(TFDS_DIR)/.complete
 TRAIN_STAMP   := $(WORKDIR)/.complete
 EVAL_STAMP    := $(RESULTS)/metrics.json
 
@@ -82,6 +85,7 @@ $(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/dataset.py tcjax/pvh.py tcjax/m
 		$(filter-out %_test.py,$(wildcard data_pipelines/total_capture/*.py))
 	$(PY) -m data_pipelines.total_capture --manual_dir $(DATA) --data_dir $(TFDS_DIR) \
 		--config pvh --workers $(WORKERS) --overwrite
+	$(if $(DATA_DEP),,echo $(abspath $(DATA)) > $(DATA_MEMO))
 	touch $@
 
 # A finished run whose inputs changed (the dataset, the config, the training code) is redone
@@ -106,4 +110,6 @@ $(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/report.py
 	$(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) --capture=$(DATA) \
 		--config=$(CONFIG) --data_dir=$(TFDS_DIR) > /dev/null
 
-demo: eval
+# Always the synthetic capture and the demo config, whatever DATA and CONFIG say.
+demo:
+	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py

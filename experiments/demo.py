@@ -1,15 +1,18 @@
 """The demo: all three stages on the embedded synthetic capture, in minutes on 2 CPU cores.
 
-    make dataset                       # writes the synthetic capture's tfds dataset to data/tfds
-    python -m tcjax.main --config=experiments/demo.py --workdir=work/demo
+    make dataset             # the synthetic capture's tfds dataset → data/tfds/synth
+    python -m tcjax.main --config=experiments/demo.py --workdir=work/demo \
+        --config.data.data_dir=data/tfds/synth
 
-Measured (2 shared CPU cores, load ~5; synthetic capture of 60 frames per take: 1620 training
-frames of which 20 % validate): about 6 min for all stages; validation MPJPE pvh 169 mm, pvh_tsp
-116 mm, imu_tsp 52 mm, fused 52 mm.
+Measured (2-core VM, idle; the demo capture of 40 frames per take: 1080 training frames of which
+20 % validate): 214 s for all stages; validation MPJPE pvh 136 mm, lstm_pvh 107 mm, lstm_imu 42 mm,
+fused 36 mm. The test table is in the README.
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
-machine has two cores); optimisers and learning rates are the paper's. ``arg`` ``runlocal`` gives
-a setting that runs every stage for a couple of steps, for tests and smoke checks:
+machine has two cores); the optimisers are the paper's (RMSprop), the ConvNet's rate and dropout
+are raised and lowered for the short run (see below), the other rates are the paper's.
+``arg`` ``runlocal`` gives a setting that runs every stage for a couple of steps, for tests and
+smoke checks:
 ``--config=experiments/demo.py:runlocal``.
 """
 

@@ -1,9 +1,11 @@
 """The paper's hyperparameters on the full TotalCapture (Trumble et al., BMVC 2017, §3.2).
 
-Build the dataset first (``make dataset DATA=<TotalCapture root>``), then on a GPU machine::
+Build the dataset first (``make dataset DATA=<TotalCapture root>``, into
+``data/tfds/<root's folder name>``), then on a GPU machine
+``make train CONFIG=experiments/paper.py``, or::
 
     python -m tcjax.main --config=experiments/paper.py --workdir=work/paper \
-        --config.data.data_dir=data/tfds
+        --config.data.data_dir=data/tfds/TotalCapture
 
 From the paper: the ConvNet of Table 1 with 50 % dropout after both max-pools and rotation
 augmentation about the vertical axis; two LSTM layers of 1024 cells, look-back 5, RMSprop at 1e-3;
