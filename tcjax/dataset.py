@@ -284,14 +284,17 @@ def subject_skeletons(
                  and "gt_pos" in e.files and "gt_ori" in e.files]  # fmt: skip
         if not takes:
             continue
-        joints = [tc.read_vicon_positions(e.path("gt_pos")).joints_TxJx3 for e in takes]
-        quats = [tc.read_vicon_orientations(e.path("gt_ori")).quat_wxyz_TxJx4 for e in takes]
-        for e, j, q in zip(takes, joints, quats, strict=True):
-            if len(j) != len(q):
-                raise tc.FormatError(
-                    e.path("gt_ori"), None,
-                    f"{len(q)} frames, but {e.path('gt_pos').name} has {len(j)}",
-                )  # fmt: skip
+        joints, quats = [], []
+        for e in takes:
+            j = tc.read_vicon_positions(e.path("gt_pos")).joints_TxJx3
+            q = tc.read_vicon_orientations(e.path("gt_ori")).quat_wxyz_TxJx4
+            if len(j) != len(q):  # the frames both files have, from the start
+                logger.warning("%s: %d position and %d orientation frames; the skeleton uses "
+                               "the first %d", sequence_label(e), len(j), len(q),
+                               min(len(j), len(q)))  # fmt: skip
+            n = min(len(j), len(q))
+            joints.append(j[:n])
+            quats.append(q[:n])
         offsets = rest_offsets(np.concatenate(joints), np.concatenate(quats),
                                TOTALCAPTURE_21.parents)  # fmt: skip
         measured[subject] = SubjectSkeleton(offsets, "+".join(e.sequence for e in takes))

@@ -246,6 +246,17 @@ def test_skeletons_come_from_range_of_motion_takes_only(capture, tmp_path):
     np.testing.assert_allclose(scaled.offsets, 1.3 * skeletons[1].offsets, rtol=1e-4, atol=1e-6)
 
 
+def test_a_calibration_take_with_streams_of_different_lengths_uses_the_common_frames(capture):
+    rom = _entry(capture, 1, "rom1")
+    ori = tc.read_vicon_orientations(rom.path("gt_ori"))
+    tc.write_vicon_orientations(rom.path("gt_ori"), ori.quat_wxyz_TxJx4[:3], ori.names)
+    expected = dataset.rest_offsets(
+        tc.read_vicon_positions(rom.path("gt_pos")).joints_TxJx3[:3], ori.quat_wxyz_TxJx4[:3],
+        TOTALCAPTURE_21.parents,
+    )
+    np.testing.assert_array_equal(_skeleton(capture, 1).offsets, expected)
+
+
 def test_without_any_calibration_take_the_skeleton_is_the_default(capture):
     shutil.rmtree(capture / "s1" / "rom1")
     skeletons = dataset.subject_skeletons(tc.index_capture(capture), [1, 4])
