@@ -67,6 +67,9 @@ def base_config() -> ml_collections.ConfigDict:
         rotate=True,                 # random rotation θ ∈ [0, 2π) about the vertical axis
         train=train_config(learning_rate=1e-4),
     ))
+    config.imu = ml_collections.ConfigDict(dict(
+        placement="joint_mean",      # tcjax.input.IMU_PLACEMENTS; the paper does not say
+    ))
     config.lstm = ml_collections.ConfigDict(dict(
         look_back=5,
         model=dict(hidden_size=1024, num_layers=2, residual=True),

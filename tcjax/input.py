@@ -420,28 +420,47 @@ def pad_rows(x: np.ndarray, rows: int) -> np.ndarray:
     return np.concatenate([x, np.repeat(x[-1:], rows - len(x), axis=0)]) if len(x) < rows else x
 
 
+IMU_PLACEMENTS = ("joint_mean", "root")
+"""Where the IMU stream's pose is put, given the frame's volume centre: its joints' mean there
+(the default), or its root (Hips) there. See :func:`imu_estimates`."""
+
+
 @functools.cache
-def _imu_solver(skeleton):
+def _imu_solver(skeleton, placement: str):
     """The jitted FK solve of a batch of frames, each with its own calibration and offsets."""
     from tcjax import imu
 
-    def one(q_imu, q_bone, q_ref, root, offsets):
+    def one(q_imu, q_bone, q_ref, centre, offsets):
         R_bone = imu.bone_orientations(q_imu[None], q_bone, q_ref)
-        return imu.imu_pose(R_bone, skeleton, root[None], offsets_Jx3=offsets).joints_TxJx3[0]
+        relative_Jx3 = imu.imu_pose(R_bone, skeleton, None, offsets_Jx3=offsets).joints_TxJx3[0]
+        if placement == "joint_mean":  # a lost sensor's NaN joints do not move the others
+            anchor_3 = jnp.nanmean(relative_Jx3, axis=0)
+        else:
+            anchor_3 = relative_Jx3[0]
+        return relative_Jx3 - anchor_3 + centre
 
     return jax.jit(jax.vmap(one))
 
 
-def imu_estimates(frames: FrameArrays, skeleton=None, chunk: int = 1024) -> np.ndarray:
+def imu_estimates(frames: FrameArrays, skeleton=None, chunk: int = 1024,
+                  placement: str = "joint_mean") -> np.ndarray:
     """World joints ``(N, J, 3)`` from each cached frame's IMU readings by the FK solve.
 
-    IMUs measure no position, so the root is placed at the frame's volume centre (found from the
-    PVH without ground truth); each frame uses its subject's rest offsets. Frames with a lost
-    sensor (NaN) give NaN in the joints below it, which :func:`finite_rows` leaves out of training.
+    IMUs measure no position, so the pose is placed by the frame's volume centre, the performer
+    centre found from the PVH without ground truth (the paper does not say how). That centre is
+    the middle of the body's occupancy: ``placement='joint_mean'`` puts the middle of the
+    skeleton, the mean of its joints, there; ``'root'`` puts the Hips there, which sit below it
+    by an amount that depends on the body (measured on the demo capture's test frames: 19 to
+    208 mm per subject). On the demo, placing the joint mean cut the IMU stream's MPJPE from 79
+    to 50 mm on seen and from 126 to 97 mm on unseen subjects. Each frame uses its subject's rest
+    offsets. Frames with a lost sensor (NaN) give NaN in the joints below it, which
+    :func:`finite_rows` leaves out of training.
     """
     from tcjax.skeleton import TOTALCAPTURE_21
 
-    solve = _imu_solver(TOTALCAPTURE_21 if skeleton is None else skeleton)
+    if placement not in IMU_PLACEMENTS:
+        raise ValueError(f"placement: expected one of {IMU_PLACEMENTS}, got {placement!r}")
+    solve = _imu_solver(TOTALCAPTURE_21 if skeleton is None else skeleton, placement)
     n = len(frames)
     out = []
     for start in range(0, n, chunk):

@@ -16,7 +16,8 @@ Stages (:func:`train_and_evaluate`), each reading the one before's best checkpoi
 Workdir layout (``<run>`` is one of pvh, lstm_pvh, lstm_imu, fusion)::
 
   <workdir>/cache/<split>/*.npy                 per frame: index, ground truth, volume centre,
-                                                IMU readings and the IMU stream ``imu.npy``
+                                                IMU readings and the IMU stream
+                                                ``imu_at_<config.imu.placement>.npy``
   <workdir>/<run>/checkpoints/                  orbax: the latest and the best by val. MPJPE
   <workdir>/<run>/metrics.jsonl                 one line per log interval and per validation
   <workdir>/<run>/estimates/<split>.step<N>.npy the best checkpoint's (step N) estimates, world m
@@ -590,10 +591,13 @@ class _Pipeline:
     def _make_stream(self, name: str) -> dict[str, tcinput.NpyArray]:
         frames = self.frames
         if name == "imu":
+            placement = self.config.imu.placement
+            key = f"imu_at_{placement}"  # a cache per placement: changing it never reads stale
             for split in self.splits:
-                if not frames[split].has("imu"):
-                    frames[split].put("imu", tcinput.imu_estimates(frames[split]))
-            return {s: frames[s]["imu"] for s in self.splits}
+                if not frames[split].has(key):
+                    frames[split].put(key, tcinput.imu_estimates(frames[split],
+                                                                 placement=placement))
+            return {s: frames[s][key] for s in self.splits}
         if name == "pvh":
             return self._estimates("pvh", lambda s: (self.sources[s], (tcinput.VolumeRecord(),)))
         if name in ("pvh_tsp", "imu_tsp"):

@@ -163,8 +163,23 @@ def test_imu_stream_reproduces_a_rest_pose_under_a_turning_root(cached):
     # The fake capture's performer holds the rest pose with its root at the volume centre and
     # identity IMU calibration, so the FK solve must give back the ground truth exactly.
     _, frames = cached
-    np.testing.assert_allclose(tcinput.imu_estimates(frames, chunk=16), frames["joints"][:],
-                               atol=1e-5)
+    np.testing.assert_allclose(tcinput.imu_estimates(frames, chunk=16, placement="root"),
+                               frames["joints"][:], atol=1e-5)
+
+
+def test_imu_stream_placed_by_its_joint_mean(cached):
+    """The default placement puts the mean of the joints at the volume centre and moves the
+    pose rigidly: the same shape as the root placement, shifted."""
+    _, frames = cached
+    at_root = tcinput.imu_estimates(frames, chunk=16, placement="root")
+    at_mean = tcinput.imu_estimates(frames, chunk=16)
+    centre = frames["centre"][:]
+    np.testing.assert_allclose(at_mean.mean(axis=1), centre, atol=1e-5)
+    shift = at_mean - at_root
+    np.testing.assert_allclose(shift, np.broadcast_to(shift[:, :1], shift.shape), atol=1e-5)
+    assert np.linalg.norm(shift[:, 0], axis=-1).min() > 0.01  # the Hips are not the middle
+    with pytest.raises(ValueError, match="placement: expected one of"):
+        tcinput.imu_estimates(frames, placement="hips")
 
 
 def _blob(centre_3: np.ndarray, size: int = VOLUME_SIZE, extent: float = EXTENT) -> np.ndarray:
