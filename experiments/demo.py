@@ -5,7 +5,7 @@
         --config.data.data_dir=data/tfds/synth
 
 Measured (2-core VM, idle; the demo capture of 40 frames per take: 1080 training frames of which
-20 % validate): 214 s for all stages; validation MPJPE pvh 136 mm, lstm_pvh 107 mm, lstm_imu 42 mm,
+20 % validate): 214 s for all stages; validation MPJPE pvh 136 mm, lstm_pvh 107 mm, lstm_imu 46 mm,
 fused 36 mm. The test table is in the README.
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
