@@ -13,10 +13,9 @@ against the parent's FK rotation — and an unmeasured joint keeps a fixed local
 (``rest_local``: identity by default, and ``REST_ROOT_ROTATION`` for an unmeasured root).
 
 Placing the stream in the world. IMUs give no position. At test time no ground truth may be used, so
-the caller passes the root position: the project uses the performer centre found from the PVH
-(``tcjax.pvh.find_performer_centre``, no ground truth) plus the subject's rest offset from that
-centre to Hips. With ``root_position_Tx3=None`` the joints are root-relative (Hips at the origin),
-which is always available.
+the caller passes the root position, or takes the root-relative joints (``root_position_Tx3=None``,
+Hips at the origin, always available) and places them itself: the project puts their mean at the
+performer centre found from the PVH without ground truth (``tcjax.input.imu_estimates``).
 
 NaN policy. Lost sensor frames arrive as NaN quaternions. They are never replaced (no identity, no
 hold-last-value): NaN propagates through the math to the outputs that depend on it — the bone's
