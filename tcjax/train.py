@@ -592,7 +592,7 @@ class _Pipeline:
         frames = self.frames
         if name == "imu":
             placement = self.config.imu.placement
-            key = f"imu_at_{placement}"  # a cache per placement: changing it never reads stale
+            key = f"imu_at_{placement}"  # cached per placement
             for split in self.splits:
                 if not frames[split].has(key):
                     frames[split].put(key, tcinput.imu_estimates(frames[split],

@@ -182,6 +182,23 @@ def test_imu_stream_placed_by_its_joint_mean(cached):
         tcinput.imu_estimates(frames, placement="hips")
 
 
+def test_a_lost_sensor_leaves_the_other_joints_placed(cached):
+    """A NaN sensor (the left lower leg's) makes only the joints below it NaN; the joint mean of
+    the rest still sits at the centre, so the frame keeps its finite joints."""
+    from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21
+
+    _, frames = cached
+    rows = slice(0, 4)
+    args = [np.array(frames[k][rows]) for k in
+            ("imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "centre", "bone_offsets")]
+    args[0][0, IMU_SITES.index("L_LowLeg")] = np.nan
+    out = np.asarray(tcinput._imu_solver(TOTALCAPTURE_21, "joint_mean")(*args))
+    lost = ~np.isfinite(out[0]).all(axis=-1)
+    assert lost[TOTALCAPTURE_21.index("LeftFoot")] and 0 < lost.sum() < len(lost) // 2
+    np.testing.assert_allclose(out[0][~lost].mean(axis=0), args[3][0], atol=1e-5)
+    assert np.isfinite(out[1:]).all()
+
+
 def _blob(centre_3: np.ndarray, size: int = VOLUME_SIZE, extent: float = EXTENT) -> np.ndarray:
     """A Gaussian blob (σ = 1 voxel) at ``centre_3`` metres from the grid centre."""
     voxel = extent / size
