@@ -130,13 +130,16 @@ class SubsetSource:
 
 
 class VolumeRecord(grain.transforms.Map):
-    """Example → ``{"volume": (D,D,D) uint8, "targets": (J,3) f32 relative to the centre}``."""
+    """Example → ``{"volume": (D,D,D) uint8, "targets": (J,3) f32 relative to the centre,
+    "voxel_m": () f32, the voxel edge (volume_extent / D, metres)}``."""
 
     def map(self, example: dict[str, Any]) -> dict[str, np.ndarray]:
         centre = np.asarray(example["volume_centre"], np.float32)
+        volume = np.asarray(example["volume"], np.uint8)
         return {
-            "volume": np.asarray(example["volume"], np.uint8),
+            "volume": volume,
             "targets": np.asarray(example["joints"], np.float32) - centre,
+            "voxel_m": np.float32(example["volume_extent"]) / np.float32(volume.shape[0]),
         }
 
 

@@ -405,13 +405,16 @@ def find_performer_centre(
                          int(pool), float(threshold), min_views, 16384)
 
 
-def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike) -> jax.Array:
-    """The volume of the world turned by ``theta`` radians about +y through the grid centre.
+def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike,
+                                 shift_3: ArrayLike | None = None) -> jax.Array:
+    """The volume of the world turned by ``theta`` radians about +y through the grid centre, then
+    moved by ``shift_3`` voxels (default none).
 
     Axes are world x, y, z (``volume[i, j, k]``) with cubic voxels. Output voxel p takes the input,
-    trilinearly, at ``Rᵀ (p − c) + c`` with ``R = rotations.vertical_rotation(theta)`` and ``c``
-    the grid centre; what comes from outside the grid is 0. A point ``X`` of the scene appears at
-    ``R (X − c) + c``: rotate joints with the same R about the grid centre for augmentation.
+    trilinearly, at ``Rᵀ (p − c − s) + c`` with ``R = rotations.vertical_rotation(theta)``, ``c``
+    the grid centre and ``s`` the shift; what comes from outside the grid is 0. A point ``X`` of
+    the scene appears at ``R (X − c) + c + s``: move joints with the same R and s for
+    augmentation. One resampling does both, so a shift costs nothing more than the turn.
     """
     vol = jnp.asarray(volume_DxHxW)
     if vol.ndim != 3:
@@ -421,22 +424,29 @@ def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike) -> j
     theta = jnp.asarray(theta, dtype=vol.dtype)
     if theta.shape != ():
         raise ValueError(f"theta: expected a scalar, got shape {theta.shape}")
+    shift = jnp.zeros(3, vol.dtype) if shift_3 is None else jnp.asarray(shift_3, vol.dtype)
+    if shift.shape != (3,):
+        raise ValueError(f"shift_3: expected shape (3,), got {shift.shape}")
     R = vertical_rotation(theta).astype(vol.dtype)
     c = (jnp.asarray(vol.shape, vol.dtype) - 1) / 2
     idx = jnp.stack(jnp.meshgrid(*[jnp.arange(s, dtype=vol.dtype) for s in vol.shape],
                                  indexing="ij"), axis=-1)
-    src = (idx - c) @ R + c  # row-vector form of Rᵀ (p − c)
+    src = (idx - c - shift) @ R + c  # row-vector form of Rᵀ (p − c − s)
     coords = [src[..., a] for a in range(3)]
     return jax.scipy.ndimage.map_coordinates(vol, coords, order=1, mode="constant", cval=0.0)
 
 
 def rotate_about_vertical(
-    volume_BxDxHxW: jax.Array, targets_BxJx3: jax.Array, theta_B: jax.Array
+    volume_BxDxHxW: jax.Array, targets_BxJx3: jax.Array, theta_B: jax.Array, *,
+    shift_Bx3_m: jax.Array | None = None, voxel_m_B: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
-    """Turns each volume and its targets together by ``theta`` radians about the vertical (+y).
+    """Turns each volume and its targets together by ``theta`` radians about the vertical (+y),
+    then moves both by ``shift_Bx3_m`` metres (``voxel_m_B``, each volume's voxel edge in metres,
+    converts it to voxels; give both or neither).
 
     The volume turns about its grid centre; targets are relative to that centre, so they turn by
-    the same rotation (``tcjax.rotations.vertical_rotation``) about the origin.
+    the same rotation (``tcjax.rotations.vertical_rotation``) about the origin and move by the
+    shift.
     """
     if volume_BxDxHxW.ndim != 4:
         raise ValueError(f"volume_BxDxHxW: expected shape (B, D, H, W), got {volume_BxDxHxW.shape}")
@@ -445,7 +455,18 @@ def rotate_about_vertical(
         raise ValueError(f"targets_BxJx3: expected shape ({b}, J, 3), got {targets_BxJx3.shape}")
     if theta_B.shape != (b,):
         raise ValueError(f"theta_B: expected shape ({b},), got {theta_B.shape}")
-    volume = jax.vmap(rotate_volume_about_vertical)(volume_BxDxHxW, theta_B)
+    if (shift_Bx3_m is None) != (voxel_m_B is None):
+        raise ValueError("shift_Bx3_m, voxel_m_B: give both (a shift in metres and the voxel "
+                         "size that converts it) or neither")
+    if shift_Bx3_m is None:
+        shift_Bx3_m = jnp.zeros((b, 3), volume_BxDxHxW.dtype)
+        voxel_m_B = jnp.ones((b,), volume_BxDxHxW.dtype)
+    if shift_Bx3_m.shape != (b, 3):
+        raise ValueError(f"shift_Bx3_m: expected shape ({b}, 3), got {shift_Bx3_m.shape}")
+    if voxel_m_B.shape != (b,):
+        raise ValueError(f"voxel_m_B: expected shape ({b},), got {voxel_m_B.shape}")
+    volume = jax.vmap(rotate_volume_about_vertical)(volume_BxDxHxW, theta_B,
+                                                    shift_Bx3_m / voxel_m_B[:, None])
     R_Bx3x3 = vertical_rotation(theta_B)
-    return volume, jnp.einsum("bij,bkj->bki", R_Bx3x3, targets_BxJx3)
-
+    turned = jnp.einsum("bij,bkj->bki", R_Bx3x3, targets_BxJx3)
+    return volume, turned + shift_Bx3_m[:, None, :]

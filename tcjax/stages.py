@@ -43,30 +43,43 @@ class Stream(enum.StrEnum):
     MEAN_POSE = "mean_pose"
 
 
-def _rmsprop(train_cfg: ml_collections.ConfigDict) -> dict[str, float]:
-    return dict(decay=train_cfg.rmsprop_decay, eps=train_cfg.rmsprop_eps,
+OPTIMIZERS = ("rmsprop", "adam")
+"""``train.optimizer``: RMSprop (the paper's, for the LSTMs and the fusion layer) or Adam."""
+
+
+def _optimizer_settings(train_cfg: ml_collections.ConfigDict) -> dict[str, object]:
+    """The optimiser's name and settings: RMSprop with ``rmsprop_decay`` and ``rmsprop_eps``,
+    or Adam with optax's defaults (b1 0.9, b2 0.999, eps 1e-8); both at ``learning_rate``."""
+    if train_cfg.optimizer == "adam":
+        return dict(name="adam", learning_rate=train_cfg.learning_rate)
+    return dict(name="rmsprop", decay=train_cfg.rmsprop_decay, eps=train_cfg.rmsprop_eps,
                 learning_rate=train_cfg.learning_rate)
+
+
+def _make_optimizer(settings: ml_collections.FrozenConfigDict) -> optax.GradientTransformation:
+    kwargs = {k: v for k, v in settings.items() if k != "name"}
+    return {"rmsprop": optax.rmsprop, "adam": optax.adam}[settings.name](**kwargs)
 
 
 def _key(stage: str, section: ml_collections.ConfigDict, num_joints: int, **more: object
          ) -> ml_collections.FrozenConfigDict:
-    """Everything a stage's task depends on: its model and RMSprop settings, J, and ``more``."""
+    """Everything a stage's task depends on: its model and optimiser settings, J, and ``more``."""
     return ml_collections.FrozenConfigDict(dict(
-        stage=stage, model=section.model, optimizer=_rmsprop(section.train),
+        stage=stage, model=section.model, optimizer=_optimizer_settings(section.train),
         num_joints=num_joints, **more))
 
 
 def _task(name: str, key: ml_collections.FrozenConfigDict, model_class: type[nnx.Module],
           predict: PredictFn, augment: Callable[[Batch, jax.Array], Batch] | None = None
           ) -> Task:
-    """A stage's task: ``model_class(num_joints=J, **key.model)`` trained by RMSprop with
+    """A stage's task: ``model_class(num_joints=J, **key.model)`` trained by the optimiser of
     ``key.optimizer``."""
     return Task(
         name=name,
         key=key,
         make_model=lambda rngs: model_class(num_joints=key.num_joints, **key.model, rngs=rngs),
         predict=predict,
-        optimizer=optax.rmsprop(**key.optimizer),
+        optimizer=_make_optimizer(key.optimizer),
         augment=augment,
     )
 
@@ -77,8 +90,15 @@ def _joints(y: jax.Array, num_joints: int) -> jax.Array:
 
 def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "pvh") -> Task:
     """The ConvNet from a uint8 volume ``(B, D, D, D)`` to joints ``(B, J, 3)``; ``section`` is
-    ``config.pvh``."""
-    key = _key("pvh", section, num_joints, rotate=bool(section.rotate))
+    ``config.pvh``.
+
+    Training augments each volume and its targets together: a turn θ ∈ [0, 2π) about the
+    vertical (``section.rotate``, the paper's) and a shift drawn uniformly from
+    [−``shift_m``, ``shift_m``]³ metres (``section.shift_m``, ours; 0 is off), in one trilinear
+    resampling.
+    """
+    key = _key("pvh", section, num_joints, rotate=bool(section.rotate),
+               shift_m=float(section.shift_m))
 
     def predict(model, batch, dropout_key):
         volume = batch["volume"]
@@ -88,12 +108,20 @@ def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "p
         return _joints(model(volume[..., None], rngs=rngs), num_joints)
 
     def augment(batch, augment_key):
-        theta_B = jax.random.uniform(augment_key, batch["volume"].shape[:1], maxval=2.0 * jnp.pi)
+        turn_key, shift_key = jax.random.split(augment_key)
+        b = batch["volume"].shape[0]
+        theta_B = (jax.random.uniform(turn_key, (b,), maxval=2.0 * jnp.pi) if key.rotate
+                   else jnp.zeros((b,)))
+        shift_Bx3_m = jax.random.uniform(shift_key, (b, 3), minval=-key.shift_m,
+                                         maxval=key.shift_m)
         volume = batch["volume"].astype(jnp.float32) / 255.0
-        volume, targets = pvh.rotate_about_vertical(volume, batch["targets"], theta_B)
+        volume, targets = pvh.rotate_about_vertical(volume, batch["targets"], theta_B,
+                                                    shift_Bx3_m=shift_Bx3_m,
+                                                    voxel_m_B=batch["voxel_m"])
         return {**batch, "volume": volume, "targets": targets}
 
-    return _task(name, key, models.PVHNet, predict, augment if key.rotate else None)
+    augmented = key.rotate or key.shift_m > 0
+    return _task(name, key, models.PVHNet, predict, augment if augmented else None)
 
 
 def lstm_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "lstm") -> Task:

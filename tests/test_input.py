@@ -237,6 +237,36 @@ def test_rotation_turns_volume_and_targets_together():
                                atol=1e-6)
 
 
+def test_a_shift_moves_volume_and_targets_together_in_metres():
+    # Two voxel sizes in one batch: the same shift in metres is a different number of voxels.
+    targets_Bx1x3 = np.array([[[0.2, 0.1, -0.1]], [[-0.1, 0.2, 0.15]]], np.float32)
+    extents = (EXTENT, 1.5 * EXTENT)
+    volume = np.stack([_blob(t[0], extent=e) for t, e in zip(targets_Bx1x3, extents)])
+    voxel_m_B = np.array([e / VOLUME_SIZE for e in extents], np.float32)
+    theta = np.array([0.0, 1.2], np.float32)
+    shift_Bx3_m = np.array([[0.15, -0.1, 0.05], [-0.12, 0.15, 0.1]], np.float32)
+    moved_volume, moved_targets = pvh.rotate_about_vertical(
+        jnp.asarray(volume), jnp.asarray(targets_Bx1x3), jnp.asarray(theta),
+        shift_Bx3_m=jnp.asarray(shift_Bx3_m), voxel_m_B=jnp.asarray(voxel_m_B))
+    for b, extent in enumerate(extents):
+        R = np.asarray(rotations.vertical_rotation(theta[b]))
+        np.testing.assert_allclose(moved_targets[b, 0], R @ targets_Bx1x3[b, 0] + shift_Bx3_m[b],
+                                   atol=1e-6)
+        np.testing.assert_allclose(_centroid(np.asarray(moved_volume[b]), extent=extent),
+                                   moved_targets[b, 0], atol=0.1 * voxel_m_B[b])
+    with pytest.raises(ValueError, match="give both"):
+        pvh.rotate_about_vertical(jnp.asarray(volume), jnp.asarray(targets_Bx1x3),
+                                  jnp.asarray(theta), shift_Bx3_m=jnp.asarray(shift_Bx3_m))
+
+
+def test_volume_records_carry_their_voxel_size():
+    example = FakeCapture(num_frames=2)[0]
+    record = tcinput.VolumeRecord().map(example)
+    size = np.shape(example["volume"])[0]
+    assert record["voxel_m"] == pytest.approx(float(example["volume_extent"]) / size)
+    assert record["voxel_m"].dtype == np.float32
+
+
 def test_rotation_checks_shapes():
     with pytest.raises(ValueError, match="theta_B"):
         pvh.rotate_about_vertical(jnp.zeros((2, 4, 4, 4)), jnp.zeros((2, 3, 3)),

@@ -254,6 +254,13 @@ def test_rotation_agrees_with_rotating_the_world():
         ref = scipy.ndimage.affine_transform(blob_volume(points), R.T, offset=c - R.T @ c,
                                              order=1, mode="grid-constant", cval=0.0)
         np.testing.assert_allclose(rotated, ref, atol=1e-5)
+        # With a shift s (voxels) as well: p reads Rᵀ(p − c − s) + c, one resampling.
+        s = np.array([1.5, -0.75, 2.25])
+        shifted = np.asarray(pvh.rotate_volume_about_vertical(blob_volume(points), theta, s))
+        ref = scipy.ndimage.affine_transform(blob_volume(points), R.T,
+                                             offset=c - R.T @ (c + s), order=1,
+                                             mode="grid-constant", cval=0.0)
+        np.testing.assert_allclose(shifted, ref, atol=1e-5)
     # A quarter turn about +y sends +z to +x ("z turns to x"): exact on the grid.
     vol = np.zeros((n, n, n), np.float32)
     vol[11, 14, 18] = 1.0  # offset (−0.5, 2.5, 6.5) from the centre
