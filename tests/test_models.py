@@ -56,6 +56,23 @@ def test_pvh_net_parameter_count_matches_the_paper_table():
     assert _params(net) == expected == 4_456_686
 
 
+def test_he_init_keeps_the_relu_layers_variance_and_leaves_the_read_out_lecun():
+    # Kernel std: He sqrt(2 / fan_in) for every ReLU layer, LeCun sqrt(1 / fan_in) for FC3.
+    nets = {init: models.PVHNet(26, conv_features=(32, 32, 32, 32), fc_features=(256, 256),
+                                kernel_init=init, rngs=nnx.Rngs(0))
+            for init in ("lecun_normal", "he_normal")}
+    for init, gain in (("lecun_normal", 1.0), ("he_normal", 2.0)):
+        net = nets[init]
+        for layer in [*net.convs, *net.fcs[:-1]]:
+            kernel = np.asarray(layer.kernel[...])
+            fan_in = kernel[..., 0].size
+            assert kernel.std() == pytest.approx(np.sqrt(gain / fan_in), rel=0.1), init
+        read_out = np.asarray(net.fcs[-1].kernel[...])
+        assert read_out.std() == pytest.approx(np.sqrt(1.0 / read_out.shape[0]), rel=0.1)
+    with pytest.raises(ValueError, match="kernel_init: expected one of"):
+        models.PVHNet(7, **TINY, kernel_init="glorot", rngs=nnx.Rngs(0))
+
+
 def test_pvh_net_rejects_bad_input():
     net = models.PVHNet(7, **TINY, rngs=nnx.Rngs(0))
     with pytest.raises(ValueError, match=r"volume_BxDxDxDx1.*\(B, 14, 14, 14, 1\)"):

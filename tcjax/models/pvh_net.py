@@ -20,6 +20,13 @@ from flax import nnx
 from tcjax.models._checks import check_float
 from tcjax.models.conv3d import CONV_IMPLS, conv_general_dilated_fn
 
+# How the kernels of the ReLU layers (every convolution, FC1, FC2) start; FC3, linear, always
+# starts LeCun-normal (variance-preserving for a linear map). Biases start at zero.
+KERNEL_INITS = {
+    "lecun_normal": nnx.initializers.lecun_normal,  # flax's default
+    "he_normal": nnx.initializers.he_normal,        # He et al. 2015, for ReLU
+}
+
 # Table 1: (kernel edge, stride) of the four convolutions; max-pools follow the 3rd and 4th.
 _CONV_GEOMETRY = ((5, 2), (3, 1), (3, 1), (3, 1))
 _POOL_AFTER = (2, 3)
@@ -54,17 +61,20 @@ class PVHNet(nnx.Module):
       conv_features: filters of Conv1..Conv4 (64, 96, 96, 96 in the paper).
       fc_features: widths of FC1, FC2 (1024, 1024 in the paper); FC3 has 3·J.
       dropout_rate: dropped fraction after each max-pool (0.5 in the paper).
+      kernel_init: a key of ``KERNEL_INITS``, how the ReLU layers' kernels start (the paper does
+        not say): ``"lecun_normal"`` (flax's default; variance halves through each ReLU) or
+        ``"he_normal"`` (keeps it).
       conv_impl: how the convolutions are computed, numerically the same function:
         ``"xla"`` (the default: lax.conv_general_dilated, cuDNN on a GPU), ``"winograd"``
         (3³ layers by Winograd F(4³, 3³), Conv1 as im2col + GEMM: the fastest on CPU, see
         benchmarks/convnet_bench.py) or ``"gemm"`` (every layer as im2col + GEMM).
-      rngs: parameter initialisation (flax's defaults: LeCun-normal kernels, zero biases).
+      rngs: parameter initialisation.
     """
 
     def __init__(self, num_joints: int = 26, *, volume_size: int = 30,
                  conv_features: Sequence[int] = (64, 96, 96, 96),
                  fc_features: Sequence[int] = (1024, 1024), dropout_rate: float = 0.5,
-                 conv_impl: str = "xla", rngs: nnx.Rngs):
+                 kernel_init: str = "lecun_normal", conv_impl: str = "xla", rngs: nnx.Rngs):
         if len(conv_features) != len(_CONV_GEOMETRY):
             raise ValueError(f"conv_features: expected {len(_CONV_GEOMETRY)} widths, "
                              f"got {tuple(conv_features)}")
@@ -73,21 +83,27 @@ class PVHNet(nnx.Module):
         edge = _features_after_convs(volume_size)
         if edge < 1:
             raise ValueError(f"volume_size: expected at least 7 voxels, got {volume_size}")
+        if kernel_init not in KERNEL_INITS:
+            raise ValueError(f"kernel_init: expected one of {tuple(KERNEL_INITS)}, "
+                             f"got {kernel_init!r}")
         if conv_impl not in CONV_IMPLS:
             raise ValueError(f"conv_impl: expected one of {CONV_IMPLS}, got {conv_impl!r}")
         self.num_joints = num_joints
         self.volume_size = volume_size
         conv_fn = conv_general_dilated_fn(conv_impl)
+        relu_init = KERNEL_INITS[kernel_init]()
         widths = (1, *conv_features)
         self.convs = nnx.List([
             nnx.Conv(c_in, c_out, (k, k, k), strides=s, padding=((k // 2, k // 2),) * 3,
-                     conv_general_dilated=conv_fn, rngs=rngs)
+                     conv_general_dilated=conv_fn, kernel_init=relu_init, rngs=rngs)
             for (k, s), c_in, c_out in zip(_CONV_GEOMETRY, widths[:-1], widths[1:], strict=True)])
         # No rngs kept: the dropout keys come with each call, so the model holds no RNG state.
         self.dropouts = nnx.List([nnx.Dropout(dropout_rate) for _ in _POOL_AFTER])
         fc_widths = (edge ** 3 * conv_features[-1], *fc_features, 3 * num_joints)
-        self.fcs = nnx.List([nnx.Linear(f_in, f_out, rngs=rngs)
-                             for f_in, f_out in zip(fc_widths[:-1], fc_widths[1:], strict=True)])
+        inits = [relu_init] * (len(fc_widths) - 2) + [nnx.initializers.lecun_normal()]
+        self.fcs = nnx.List([
+            nnx.Linear(f_in, f_out, kernel_init=init, rngs=rngs)
+            for f_in, f_out, init in zip(fc_widths[:-1], fc_widths[1:], inits, strict=True)])
 
     def __call__(self, volume_BxDxDxDx1: jax.Array, *,
                  rngs: nnx.Rngs | None = None) -> jax.Array:
