@@ -32,8 +32,9 @@ def parse_arg(arg: str | None, **defaults: bool | int | float | str) -> ml_colle
 
 
 def train_config(**overrides) -> ml_collections.ConfigDict:
-    """One stage's optimiser and loop settings (RMSprop, as in the paper)."""
+    """One stage's optimiser and loop settings (RMSprop unless ``optimizer`` says otherwise)."""
     cfg = ml_collections.ConfigDict(dict(
+        optimizer="rmsprop",  # tcjax.stages.OPTIMIZERS: "rmsprop" (the paper's) or "adam"
         learning_rate=1e-3,
         rmsprop_decay=0.9,  # Keras/TF default; the paper does not say
         rmsprop_eps=1e-8,
@@ -68,15 +69,23 @@ def base_config() -> ml_collections.ConfigDict:
         # Cross-fitting: the stages whose streams later stages read are trained on K-1 of K
         # folds of takes, K times, so that later stages train on out-of-fold estimates. 0: off.
         folds=2,
+        # A fold run trains (K-1)/K of its stage's steps: the same passes over its smaller share.
+        fold_steps="same_epochs",    # tcjax.folds.FOLD_STEPS
         worker_count=0,              # grain worker processes (0: read in the main process)
         cache_batch_size=256,
     ))
     config.pvh = ml_collections.ConfigDict(dict(
         # Table 1: Conv1 5³/64 s2, Conv2 3³/96, Conv3 3³/96, MP1, Conv4 3³/96, MP2, FC 1024, 1024.
+        # Not in the paper, so ours: He-normal kernels for the ReLU layers, and Adam.
         model=dict(volume_size=30, conv_features=(64, 96, 96, 96), fc_features=(1024, 1024),
-                   dropout_rate=0.5, conv_impl="xla"),  # "winograd": CPU's fast path
+                   dropout_rate=0.5, kernel_init="he_normal",
+                   conv_impl="xla"),  # "winograd": CPU's fast path
         rotate=True,                 # random rotation θ ∈ [0, 2π) about the vertical axis
-        train=train_config(learning_rate=1e-4),
+        # Ours: a random shift of up to this many metres per axis, so that the net finds the
+        # body in the volume instead of trusting the performer centre, whose offset from the
+        # skeleton depends on the body and its mattes (docs/protocol.md). 0: off.
+        shift_m=0.15,
+        train=train_config(optimizer="adam", learning_rate=1e-4),
     ))
     config.imu = ml_collections.ConfigDict(dict(
         # tcjax.imu.IMU_PLACEMENTS; the paper does not say. "vision": the translation that best

@@ -18,6 +18,11 @@ kinds of motion. A stage whose stream a later stage reads is trained K more time
 without one fold, and the stream on the training takes is each fold's prediction by the model
 that did not train on it (``out-of-fold``). K = 0 turns this off (the later stage then trains on
 in-sample predictions).
+
+A fold run's length (``data.fold_steps``): ``same_epochs`` trains it for (K−1)/K of its stage's
+``num_steps``, as many passes over its (K−1)/K of the takes as the full run makes over all of
+them; ``same_steps`` for all of them (K/(K−1) times the passes: slower, and a fold model that
+has seen its data more often than the model used at test time).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import numpy as np
 from tcjax.input import FrameIndex, holdout_mask
 
 VAL_RULES = ("takes", "tail")
+FOLD_STEPS = ("same_epochs", "same_steps")
 NOT_IN_A_FOLD = -1
 """The fold id of a validation row."""
 
@@ -98,3 +104,16 @@ def fold_ids(index: FrameIndex, held_out: np.ndarray, num_folds: int) -> np.ndar
     ids = np.array([fold_of.get(t, NOT_IN_A_FOLD) for t in labels])
     ids[~training] = NOT_IN_A_FOLD
     return ids
+
+
+def fold_num_steps(num_steps: int, num_folds: int, rule: str) -> int:
+    """Training steps of one fold run of a stage trained ``num_steps`` on all its takes, by
+    ``rule`` (a :data:`FOLD_STEPS` name): ``same_epochs``, ⌈num_steps·(K−1)/K⌉; ``same_steps``,
+    num_steps."""
+    if rule not in FOLD_STEPS:
+        raise ValueError(f"data.fold_steps: expected one of {FOLD_STEPS}, got {rule!r}")
+    if num_folds < 2:
+        raise ValueError(f"num_folds: expected at least 2 for a fold run, got {num_folds}")
+    if rule == "same_steps":
+        return num_steps
+    return -(-num_steps * (num_folds - 1) // num_folds)

@@ -60,7 +60,7 @@ import numpy as np
 from tcjax import files, folds, imu, models
 from tcjax import input as tcinput
 from tcjax import workdir as tcworkdir
-from tcjax.stages import SECTIONS, STAGES, WRITERS, Stage, Stream, parse_stages
+from tcjax.stages import OPTIMIZERS, SECTIONS, STAGES, WRITERS, Stage, Stream, parse_stages
 from tcjax.trainer import Data, best_step, fit, load_state, make_mesh
 
 SourceFn = Callable[[str], Sequence[Any]]
@@ -134,8 +134,9 @@ def _expect(ok: bool, key: str, expected: str, value: Any) -> None:
 def check_config(config: ml_collections.ConfigDict) -> None:
     """Raises ValueError naming the first config key whose value cannot make sense: sizes and
     counts (batch sizes, steps, intervals, look-back, volume size, cache batch) that are not
-    positive integers, a learning rate that is not positive, RMSprop's decay outside [0, 1) or
-    epsilon below 0, an unknown ``data.val_rule``, ``data.val_fraction`` outside (0, 1) for the
+    positive integers, an unknown optimiser, a learning rate that is not positive, RMSprop's
+    decay outside [0, 1) or epsilon below 0, a negative ``pvh.shift_m``, an unknown
+    ``data.val_rule`` or ``data.fold_steps``, ``data.val_fraction`` outside (0, 1) for the
     ``tail`` rule, ``data.folds`` not 0 or at least 2, an unknown ``imu.placement``, a negative
     ``data.worker_count``, an unknown stage, or split names given as one string (the takes that
     ``data.val_takes`` names are checked against the data, by tcjax.folds)."""
@@ -144,6 +145,8 @@ def check_config(config: ml_collections.ConfigDict) -> None:
         for key in _COUNTS:
             _expect(_is_int(train[key]) and train[key] > 0, f"{section}.train.{key}",
                     "a positive integer", train[key])
+        _expect(train.optimizer in OPTIMIZERS, f"{section}.train.optimizer",
+                f"one of {OPTIMIZERS}", train.optimizer)
         rate, decay, eps = train.learning_rate, train.rmsprop_decay, train.rmsprop_eps
         _expect(_is_real(rate) and rate > 0, f"{section}.train.learning_rate",
                 "a positive number", rate)
@@ -164,6 +167,10 @@ def check_config(config: ml_collections.ConfigDict) -> None:
                 fraction)
     _expect(_is_int(num_folds) and (num_folds == 0 or num_folds >= 2), "data.folds",
             "0 (no cross-fitting) or an integer >= 2", num_folds)
+    _expect(config.data.fold_steps in folds.FOLD_STEPS, "data.fold_steps",
+            f"one of {folds.FOLD_STEPS}", config.data.fold_steps)
+    shift = config.pvh.shift_m
+    _expect(_is_real(shift) and shift >= 0, "pvh.shift_m", "a number of metres >= 0", shift)
     _expect(config.imu.placement in imu.IMU_PLACEMENTS, "imu.placement",
             f"one of {imu.IMU_PLACEMENTS}", config.imu.placement)
     _expect(_is_int(workers) and workers >= 0, "data.worker_count",
@@ -378,6 +385,16 @@ class _Pipeline:
                         stale.unlink()
         return {s: tcinput.NpyArray(p) for s, p in paths.items()}
 
+    def train_config(self, run: Run) -> ml_collections.ConfigDict:
+        """``run``'s loop settings: its stage's, with a fold run's steps by ``data.fold_steps``."""
+        train = self.config[run.stage.section].train
+        if run.fold is None:
+            return train
+        out = ml_collections.ConfigDict(train.to_dict())
+        out.num_steps = folds.fold_num_steps(train.num_steps, self.num_folds,
+                                             self.config.data.fold_steps)
+        return out
+
     def data(self, run: Run) -> Data:
         """One run's training and validation records: rows of the training split whose window,
         streams and ground truth are all finite (a lost IMU frame is left out, never patched);
@@ -463,7 +480,7 @@ def train_and_evaluate(
     for stage in selected:
         for run in pipe.runs(stage):
             task = dataclasses.replace(pipe.tasks[stage.name], name=run.name)  # for its logs
-            result = fit(task, pipe.data(run), config[stage.section].train,
+            result = fit(task, pipe.data(run), pipe.train_config(run),
                          run.directory(workdir), run.keys((init_key, data_key, loop_key)),
                          pipe.mesh)
             summary["stages"][run.name] = result

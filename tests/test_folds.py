@@ -111,3 +111,15 @@ def test_lost_imu_joints_do_not_move_the_fit_and_no_vision_gives_nan():
     assert np.isnan(placed[0, 3]).all() and np.isnan(placed[1]).all()
     with pytest.raises(ValueError, match=r"expected two \(N, J, 3\) arrays"):
         imu.place_on_vision(imu_NxJx3, vision[:, :3])
+
+
+def test_a_fold_run_makes_as_many_passes_as_the_full_run_under_same_epochs():
+    # K folds: a fold run sees (K−1)/K of the takes, so (K−1)/K of the steps, rounded up.
+    assert folds.fold_num_steps(1000, 2, "same_epochs") == 500
+    assert folds.fold_num_steps(1000, 3, "same_epochs") == 667
+    assert folds.fold_num_steps(1, 2, "same_epochs") == 1
+    assert folds.fold_num_steps(1000, 2, "same_steps") == 1000
+    with pytest.raises(ValueError, match="data.fold_steps: expected one of"):
+        folds.fold_num_steps(1000, 2, "half")
+    with pytest.raises(ValueError, match="num_folds: expected at least 2"):
+        folds.fold_num_steps(1000, 0, "same_epochs")

@@ -68,11 +68,13 @@ def test_all_stages_train_and_leave_checkpoints_metrics_and_predictions(trained)
     folds = {f"{name}/fold{k}" for name in ("pvh", "lstm_pvh", "lstm_imu") for k in (0, 1)}
     assert set(summary["stages"]) == {"pvh", "lstm_pvh", "lstm_imu", "fusion"} | folds
     for name, result in summary["stages"].items():
-        assert result["best_step"] == 2
+        # data.fold_steps="same_epochs": a fold run trains ⌈2·(2−1)/2⌉ = 1 of the 2 steps.
+        steps = 1 if name in folds else 2
+        assert result["best_step"] == steps, name
         assert np.isfinite(result["val_mpjpe_mm"]) and result["val_mpjpe_mm"] > 0
         lines = [json.loads(x) for x in (workdir / name / "metrics.jsonl").read_text().splitlines()]
-        assert [x["step"] for x in lines if "loss" in x] == [1, 2]
-        assert [x["step"] for x in lines if "val_mpjpe_mm" in x] == [2]
+        assert [x["step"] for x in lines if "loss" in x] == list(range(1, steps + 1))
+        assert [x["step"] for x in lines if "val_mpjpe_mm" in x] == [steps]
     assert summary["val_mpjpe_mm"] == summary["stages"]["fusion"]["val_mpjpe_mm"]
     predictions = np.load(workdir / "predictions" / "test.npz")
     n = len(sources["test"])
