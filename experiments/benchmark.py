@@ -28,9 +28,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.pvh.model.update(conv_features=(12, 24, 24, 24), fc_features=(256, 256),
                             dropout_rate=0.1, conv_impl="winograd")
     config.lstm.model.update(hidden_size=256)
-    # The demo's ConvNet needs about 1000 steps to leave the mean pose and is still improving at
-    # 2000 (validation on held-out takes: 143 mm at 500 steps, 113 at 1000, 91 at 2000).
-    config.pvh.train.update(learning_rate=1e-3, batch_size=16, num_steps=2000,
+    # The ConvNet sits near the mean pose for several hundred steps before it learns the
+    # performer's heading, longer with the shift augmentation (experiments/demo.py). Its fold
+    # runs train half the steps (data.fold_steps), so 3000 here cost what 3 × 2000 did.
+    config.pvh.train.update(learning_rate=1e-3, batch_size=16, num_steps=3000,
                             eval_every_steps=250)
     config.lstm.train.update(batch_size=64, num_steps=1500, eval_every_steps=250)
     config.fusion.train.update(batch_size=64, num_steps=4000, eval_every_steps=500)

@@ -28,20 +28,24 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     """``arg``: ``runlocal`` (tiny nets, two steps per stage)."""
     args = parse_arg(arg, runlocal=False)
     config = base_config()
-    # Narrow layers and few steps: at the paper's rate (1e-4) or 3e-4 the ConvNet is still at the
-    # mean pose after 600 steps (validation 170 mm, the mean pose's own error), and 50 % dropout
-    # on 16 channels slows it further (400 steps: 146 mm with 0.5, 136 mm with 0.1, at 1e-3).
-    # Winograd's 3³ convolutions: the fastest on CPU (benchmarks/convnet_bench.py).
+    # Narrow layers: the machine has two cores. Winograd's 3³ convolutions are the fastest on
+    # CPU (benchmarks/convnet_bench.py). 50 % dropout on 16 channels slows learning (400 steps:
+    # 146 mm with 0.5, 136 mm with 0.1).
     config.pvh.model.update(conv_features=(8, 16, 16, 16), fc_features=(128, 128),
                             dropout_rate=0.1, conv_impl="winograd")
+    # The ConvNet first learns the mean pose, then sits near it until it learns the performer's
+    # heading, in a few hundred steps (Adam at 1e-3, He init: about 450; RMSprop, LeCun: 850;
+    # the shift augmentation lengthens it). Batches of 8 cost half of 16 per step here, at the
+    # same examples per second, so they buy twice the steps.
     config.lstm.model.update(hidden_size=128)
-    config.pvh.train.update(learning_rate=1e-3, batch_size=16, num_steps=600,
-                            eval_every_steps=200)
-    # Cross-fitting trains each LSTM three times; their validation error is flat after 400.
+    config.pvh.train.update(learning_rate=1e-3, batch_size=8, num_steps=1000,
+                            eval_every_steps=250)
+    # Cross-fitting trains each LSTM three times (the fold runs half the steps); their
+    # validation error is flat after 400.
     config.lstm.train.update(batch_size=64, num_steps=400, eval_every_steps=200)
     # The paper's fusion rate (1e-4) moves a freshly initialised layer slowly; its steps are
     # cheap (well under a millisecond), so it gets many.
-    config.fusion.train.update(batch_size=64, num_steps=3000, eval_every_steps=500)
+    config.fusion.train.update(batch_size=64, num_steps=2000, eval_every_steps=500)
     if args.runlocal:
         shrink_to_runlocal(config)
     return config
