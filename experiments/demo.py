@@ -5,13 +5,14 @@
         --config.data.data_dir=data/tfds/synth
 
 Measured (2-core VM, idle; the demo capture of 60 frames per take: 1440 training frames in 24
-takes, 180 validation frames in 3 held-out takes): 6 min 50 s for all ten runs (the ConvNet and
-both LSTMs cross-fitted over two folds); validation MPJPE pvh 137 mm, lstm_pvh 107 mm, lstm_imu
-35 mm, fused 47 mm. The test table is in the README.
+takes, 180 validation frames in 3 held-out takes): 5 min 17 s for all ten runs (the ConvNet and
+both LSTMs cross-fitted over two folds, the fold runs at half the steps); validation MPJPE pvh
+135 mm, lstm_pvh 124 mm, lstm_imu 36 mm, fused 49 mm. The test table is in the README.
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
-machine has two cores); the optimisers are the paper's (RMSprop), the ConvNet's rate and dropout
-are raised and lowered for the short run (see below), the other rates are the paper's.
+machine has two cores); the LSTMs and the fusion layer train with the paper's optimiser
+(RMSprop) and rates, the ConvNet with the base config's Adam, He init and shift augmentation at
+a rate raised for the short run (see below).
 ``arg`` ``runlocal`` gives a setting that runs every stage for a couple of steps, for tests and
 smoke checks:
 ``--config=experiments/demo.py:runlocal``.

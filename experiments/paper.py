@@ -9,13 +9,15 @@ Build the dataset first (``make dataset DATA=<TotalCapture root>``, into
 
 From the paper: the ConvNet of Table 1 with 50 % dropout after both max-pools and rotation
 augmentation about the vertical axis; two LSTM layers of 1024 cells, look-back 5, RMSprop at 1e-3;
-a 64-unit fusion layer, RMSprop at 1e-4. Not in the paper, so ours: the ConvNet's learning rate
-(1e-4, RMSprop), batch sizes, step counts, and the protocol (base_config, tcjax.folds): whole
-validation takes of the training subjects (s1/acting2, s2/freestyle2, s3/walking3), used only
-to pick the best checkpoint; two-fold cross-fitting by take, so the LSTMs and the fusion layer
-train on out-of-fold estimates; the IMU skeleton placed on the ConvNet's estimate
-(docs/protocol.md). The convolutions are XLA's (cuDNN on the GPU). ``arg`` ``runlocal`` shrinks
-the layers and runs every stage for two steps, for tests and smoke checks:
+a 64-unit fusion layer, RMSprop at 1e-4. Not in the paper, so ours: the ConvNet's optimiser and
+learning rate (Adam at 1e-4), its He-normal initialisation, a random shift of up to 15 cm with
+the turn (the performer centre's offset from the skeleton depends on the body; docs/protocol.md),
+batch sizes, step counts, and the protocol (base_config, tcjax.folds): whole validation takes
+of the training subjects (s1/acting2, s2/freestyle2, s3/walking3), used only to pick the best
+checkpoint; two-fold cross-fitting by take, so the LSTMs and the fusion layer train on
+out-of-fold estimates (fold runs train half the steps); the IMU skeleton placed on the
+ConvNet's estimate (docs/protocol.md). The convolutions are XLA's (cuDNN on the GPU). ``arg``
+``runlocal`` shrinks the layers and runs every stage for two steps, for tests and smoke checks:
 ``--config=experiments/paper.py:runlocal``.
 """
 

@@ -9,7 +9,8 @@ Honest inputs (tcjax.folds): validation is by whole held-out takes (``data.val_r
 cross-fitted: besides the run on all training takes, K fold runs each train without one fold of
 takes and predict it. On the training split a stream is then out-of-fold (no model predicts a
 take it trained on), on validation takes and evaluation splits it is the full run's. The
-fusion layer's stream is read by nothing, so it trains once.
+fusion layer's stream is read by nothing, so it trains once. A fold run trains for its stage's
+steps scaled by ``data.fold_steps`` (tcjax.folds.fold_num_steps: by default (K−1)/K of them).
 
 Workdir layout (``<stage>`` is one of pvh, lstm_pvh, lstm_imu, fusion; a run ``<run>`` is
 ``<stage>``, trained on all training takes, or ``<stage>/fold<k>``)::

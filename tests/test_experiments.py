@@ -76,6 +76,9 @@ def test_the_paper_config_builds_the_papers_networks():
     assert kernel_shapes(fusion) == {"hidden": (2 * j3, 64), "readout": (64, j3)}
     rates = [stage.task(config, 26).key.optimizer.learning_rate for stage in stages.STAGES]
     assert rates == [1e-4, 1e-3, 1e-3, 1e-4]
+    # RMSprop where the paper names it (the LSTMs, the fusion layer); the ConvNet's is ours.
+    names = [stage.task(config, 26).key.optimizer.name for stage in stages.STAGES]
+    assert names == ["adam", "rmsprop", "rmsprop", "rmsprop"]
     assert parse(f"--config={PAPER}:convnet_lr=3e-5").pvh.train.learning_rate == 3e-5
 
 

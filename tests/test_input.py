@@ -241,7 +241,7 @@ def test_a_shift_moves_volume_and_targets_together_in_metres():
     # Two voxel sizes in one batch: the same shift in metres is a different number of voxels.
     targets_Bx1x3 = np.array([[[0.2, 0.1, -0.1]], [[-0.1, 0.2, 0.15]]], np.float32)
     extents = (EXTENT, 1.5 * EXTENT)
-    volume = np.stack([_blob(t[0], extent=e) for t, e in zip(targets_Bx1x3, extents)])
+    volume = np.stack([_blob(t[0], extent=e) for t, e in zip(targets_Bx1x3, extents, strict=True)])
     voxel_m_B = np.array([e / VOLUME_SIZE for e in extents], np.float32)
     theta = np.array([0.0, 1.2], np.float32)
     shift_Bx3_m = np.array([[0.15, -0.1, 0.05], [-0.12, 0.15, 0.1]], np.float32)
