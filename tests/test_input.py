@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import pickle
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tcjax import files, imu, protocol, pvh, rotations
+from experiments import demo
+from tcjax import files, imu, protocol, pvh, rotations, stages
 from tcjax import input as tcinput
 from tests.fake_capture import EXTENT, VOLUME_SIZE, FakeCapture
 
@@ -257,6 +259,20 @@ def test_a_shift_moves_volume_and_targets_together_in_metres():
     with pytest.raises(ValueError, match="give both"):
         pvh.rotate_about_vertical(jnp.asarray(volume), jnp.asarray(targets_Bx1x3),
                                   jnp.asarray(theta), shift_Bx3_m=jnp.asarray(shift_Bx3_m))
+
+
+def test_the_convnets_augmentation_shifts_within_its_range_and_only_when_asked():
+    config = demo.get_config("runlocal")
+    config.pvh.rotate, config.pvh.shift_m = False, 0.1
+    records = [tcinput.VolumeRecord().map(FakeCapture(num_frames=8)[i]) for i in range(8)]
+    batch = {k: jnp.asarray(np.stack([r[k] for r in records])) for k in records[0]}
+    augmented = stages.pvh_task(config.pvh, 21).augment(batch, jax.random.key(0))
+    offset_Bx21x3 = np.asarray(augmented["targets"] - batch["targets"])
+    # No turn: every joint of a frame moves by the same offset, each axis within ±shift_m.
+    np.testing.assert_allclose(offset_Bx21x3, offset_Bx21x3[:, :1].repeat(21, axis=1), atol=1e-6)
+    assert np.abs(offset_Bx21x3).max() <= 0.1 and np.abs(offset_Bx21x3).max() > 0.02
+    config.pvh.shift_m = 0.0
+    assert stages.pvh_task(config.pvh, 21).augment is None  # neither turn nor shift
 
 
 def test_volume_records_carry_their_voxel_size():
