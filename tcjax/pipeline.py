@@ -61,6 +61,8 @@ import numpy as np
 from tcjax import files, folds, imu, models
 from tcjax import input as tcinput
 from tcjax import workdir as tcworkdir
+from tcjax.models.conv3d import CONV_IMPLS
+from tcjax.models.pvh_net import KERNEL_INITS
 from tcjax.stages import OPTIMIZERS, SECTIONS, STAGES, WRITERS, Stage, Stream, parse_stages
 from tcjax.trainer import Data, best_step, fit, load_state, make_mesh
 
@@ -137,10 +139,11 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     counts (batch sizes, steps, intervals, look-back, volume size, cache batch) that are not
     positive integers, an unknown optimiser, a learning rate that is not positive, RMSprop's
     decay outside [0, 1) or epsilon below 0, a negative ``pvh.shift_m``, an unknown
-    ``data.val_rule`` or ``data.fold_steps``, ``data.val_fraction`` outside (0, 1) for the
-    ``tail`` rule, ``data.folds`` not 0 or at least 2, an unknown ``imu.placement``, a negative
-    ``data.worker_count``, an unknown stage, or split names given as one string (the takes that
-    ``data.val_takes`` names are checked against the data, by tcjax.folds)."""
+    ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or ``data.fold_steps``,
+    ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
+    least 2, an unknown ``imu.placement``, a negative ``data.worker_count``, an unknown stage,
+    or split names given as one string (the takes that ``data.val_takes`` names are checked
+    against the data, by tcjax.folds)."""
     for section in SECTIONS:
         train = config[section].train
         for key in _COUNTS:
@@ -172,6 +175,9 @@ def check_config(config: ml_collections.ConfigDict) -> None:
             f"one of {folds.FOLD_STEPS}", config.data.fold_steps)
     shift = config.pvh.shift_m
     _expect(_is_real(shift) and shift >= 0, "pvh.shift_m", "a number of metres >= 0", shift)
+    for key, value, known in (("kernel_init", config.pvh.model.kernel_init, KERNEL_INITS),
+                              ("conv_impl", config.pvh.model.conv_impl, CONV_IMPLS)):
+        _expect(value in known, f"pvh.model.{key}", f"one of {tuple(known)}", value)
     _expect(config.imu.placement in imu.IMU_PLACEMENTS, "imu.placement",
             f"one of {imu.IMU_PLACEMENTS}", config.imu.placement)
     _expect(_is_int(workers) and workers >= 0, "data.worker_count",

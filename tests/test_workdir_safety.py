@@ -139,6 +139,8 @@ def test_a_resumed_run_logs_each_step_once(copy):
     ("pvh.train.optimizer", "sgd", r"pvh.train.optimizer: expected one of \('rmsprop', 'adam'"),
     ("data.fold_steps", "half", r"data.fold_steps: expected one of \('same_epochs', 'same_s"),
     ("pvh.shift_m", -0.1, r"pvh.shift_m: expected a number of metres >= 0, got -0.1"),
+    ("pvh.model.kernel_init", "glorot", r"pvh.model.kernel_init: expected one of \('lecun_norm"),
+    ("pvh.model.conv_impl", "fft", r"pvh.model.conv_impl: expected one of \('xla', 'gemm'"),
     ("data.worker_count", -1, "data.worker_count: expected an integer >= 0"),
     ("data.cache_batch_size", 0, "data.cache_batch_size: expected a positive integer"),
 ])
