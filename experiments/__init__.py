@@ -91,6 +91,10 @@ def base_config() -> ml_collections.ConfigDict:
         # tcjax.imu.IMU_PLACEMENTS; the paper does not say. "vision": the translation that best
         # fits the ConvNet's estimate of the frame, so no body-specific offset is learnt.
         placement="vision",
+        # tcjax.imu.SPINE_MODES: "fixed", the paper's ("unmeasured bones kept fixed"), or ours,
+        # "spread": the Hips→sternum rotation spread over Spine..Spine2 by bone length
+        # (docs/conventions.md).
+        spine="fixed",
     ))
     config.lstm = ml_collections.ConfigDict(dict(
         look_back=5,

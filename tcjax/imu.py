@@ -12,6 +12,16 @@ takes its measured global rotation — its local rotation is ``R_global[parent]�
 against the parent's FK rotation — and an unmeasured joint keeps a fixed local rotation
 (``rest_local``: identity by default, and ``REST_ROOT_ROTATION`` for an unmeasured root).
 
+The unmeasured spine (``spine``, :data:`SPINE_MODES`). No sensor sits on Spine, Spine1 or Spine2,
+between the pelvis IMU (Hips) and the sternum IMU (Spine3). ``spine='fixed'``, the paper's
+("unmeasured bones kept fixed") and the default, keeps their identity local rotation, so the
+whole Hips→Spine3 bend happens at Spine3 and the chest, neck, head and arms sit where a
+straight spine puts them. ``spine='spread'`` (ours) spreads that relative rotation over the
+chain by bone length (:func:`spine_chains`, :func:`spread_locals`); the measured rotations are
+honoured exactly either way. The shoulders, unmeasured children of Spine3, keep their fixed
+local rotation under both: spreading the Spine3→upper-arm rotation onto them would move the arm
+by the glenohumeral angle, which the clavicle does not carry.
+
 Placing the stream in the world. IMUs give no position. At test time no ground truth may be used, so
 the caller passes the root position, or takes the root-relative joints (``root_position_Tx3=None``,
 Hips at the origin, always available) and places them itself: the project puts their mean at the
@@ -19,9 +29,10 @@ performer centre found from the PVH without ground truth (:func:`imu_estimates`)
 
 NaN policy. Lost sensor frames arrive as NaN quaternions. They are never replaced (no identity, no
 hold-last-value): NaN propagates through the math to the outputs that depend on it — the bone's
-own rotation and every joint below it — while the rest of the frame stays finite. ``valid_T`` is
-False for every frame with any non-finite sensor rotation or root position; callers must mask or
-drop those frames.
+own rotation and every joint below it (under ``spine='spread'`` a lost sternum or pelvis sensor
+also makes the spine chain's rotations NaN) — while the rest of the frame stays finite.
+``valid_T`` is False for every frame with any non-finite sensor rotation or root position;
+callers must mask or drop those frames.
 """
 
 from __future__ import annotations
@@ -102,6 +113,77 @@ def _measured_indices(skeleton: Skeleton, measured_joints: Sequence[int] | None)
     return indices
 
 
+SPINE_MODES = ("fixed", "spread")
+"""How :func:`imu_pose` poses the unmeasured joints between the measured root and the sternum
+sensor: ``'fixed'`` (the paper's: their fixed ``rest_local``) or ``'spread'`` (the measured
+relative rotation spread over them by bone length, :func:`spread_locals`)."""
+
+
+def _check_spine(spine: str) -> str:
+    if spine not in SPINE_MODES:
+        raise ValueError(f"spine: expected one of {SPINE_MODES}, got {spine!r}")
+    return spine
+
+
+def spine_chains(skeleton: Skeleton, measured_joints: Sequence[int] | None = None
+                 ) -> tuple[tuple[int, ...], ...]:
+    """The chains ``spine='spread'`` poses: each an unbranched run of unmeasured joints that
+    starts at a child of the measured root and ends at (and includes) the first measured joint
+    below them, in root-to-top order. For TOTALCAPTURE_21 with its 13 IMUs that is one chain,
+    (Spine, Spine1, Spine2, Spine3): Hips → the sternum sensor's joint.
+
+    Only chains hanging from the root: elsewhere (the shoulders, between the sternum and the
+    upper-arm sensors) the measured relative rotation is mostly the next joint's own, not a bend
+    shared along the bones. A run that branches or ends without a measured joint is not a chain.
+    """
+    measured = set(_measured_indices(skeleton, measured_joints))
+    if 0 not in measured:
+        return ()
+    chains = []
+    for start in skeleton.children(0):
+        chain, j = [], start
+        while j not in measured:
+            children = skeleton.children(j)
+            if len(children) != 1:
+                chain = []
+                break
+            chain.append(j)
+            j = children[0]
+        if chain:
+            chains.append((*chain, j))
+    return tuple(chains)
+
+
+def rotation_power(R_x3x3: ArrayLike, t: ArrayLike) -> jax.Array:
+    """``R^t`` ``(..., 3, 3)``: the rotation a fraction ``t (...)`` of the way along the geodesic
+    from identity to ``R`` (slerp from identity), ``exp(t · log R)``; shapes broadcast.
+
+    tcjax.rotations has no slerp or matrix power, so this is one, built from its
+    :func:`~tcjax.rotations.matrix_to_axis_angle` and :func:`~tcjax.rotations.axis_angle_to_matrix`.
+    The log takes the angle in [0, π]; at exactly π the geodesic is not unique. Powers of one
+    rotation commute, so ``R^a R^b = R^(a+b)``. NaN propagates.
+    """
+    t = jnp.asarray(t)
+    return rotations.axis_angle_to_matrix(t[..., None] * rotations.matrix_to_axis_angle(R_x3x3))
+
+
+def spread_locals(R_root_3x3: ArrayLike, R_top_3x3: ArrayLike, offsets_Jx3: ArrayLike,
+                  chain: Sequence[int]) -> jax.Array:
+    """Local rotations ``(len(chain), 3, 3)`` that spread the relative rotation
+    ``R_rel = R_rootᵀ R_top`` over ``chain`` (its first joint a child of the root, its last the
+    measured top) by bone length: joint ``chain[i]`` gets ``R_rel^(f_i)``, ``f_i`` the length of
+    the bone that ends at it (``|offsets[chain[i]]|``) over the chain's length Hips→top (equal
+    shares if that is 0). The fractions sum to 1, so FK from ``R_root`` reaches ``R_top`` at the
+    top and the global rotations between interpolate along the geodesic. Pure; jit-compatible.
+    """
+    chain = np.asarray(chain, dtype=np.int32)
+    lengths = jnp.linalg.norm(jnp.asarray(offsets_Jx3)[chain], axis=-1)
+    total = jnp.sum(lengths)
+    fractions = jnp.where(total > 0, lengths / jnp.where(total > 0, total, 1.0), 1.0 / len(chain))
+    R_rel = jnp.swapaxes(jnp.asarray(R_root_3x3), -1, -2) @ jnp.asarray(R_top_3x3)
+    return rotation_power(R_rel, fractions)
+
+
 def imu_pose(
     R_bone_world_TxNx3x3: ArrayLike,
     skeleton: Skeleton,
@@ -109,6 +191,7 @@ def imu_pose(
     rest_local_Jx3x3: ArrayLike | None = None,
     measured_joints: Sequence[int] | None = None,
     offsets_Jx3: ArrayLike | None = None,
+    spine: str = "fixed",
 ) -> ImuPose:
     """Pose from measured bone rotations by forward kinematics from the root (paper §3.2.2).
 
@@ -121,11 +204,22 @@ def imu_pose(
         joints are ignored); None → :func:`default_rest_local`.
       measured_joints: N distinct joint indices; None → ``imu_joint_indices(skeleton)``.
       offsets_Jx3: (J, 3) rest offsets in metres (e.g. a subject's); None → ``skeleton.offsets``.
+      spine: one of :data:`SPINE_MODES` (static under jit). ``'fixed'`` (the paper's): every
+        unmeasured joint keeps its ``rest_local`` row. ``'spread'``: the joints of
+        :func:`spine_chains` (Spine, Spine1, Spine2 for TotalCapture) instead take, per frame,
+        their share by bone length of the measured root→top relative rotation
+        (:func:`spread_locals`, with ``offsets_Jx3``); ValueError when there is no such chain
+        (e.g. the root is unmeasured).
 
     Returns:
       ``ImuPose`` (see the module docstring for how NaN frames are flagged in ``valid_T``).
     """
     measured_joints = _measured_indices(skeleton, measured_joints)
+    chains = spine_chains(skeleton, measured_joints) if _check_spine(spine) == "spread" else ()
+    if spine == "spread" and not chains:
+        raise ValueError("spine: 'spread' needs the root measured and an unbranched chain of "
+                         "unmeasured joints from it to a measured joint; measured_joints "
+                         f"{measured_joints} give none")
     J, n = skeleton.num_joints, len(measured_joints)
     R_bone = _float_array(R_bone_world_TxNx3x3)
     if R_bone.ndim != 4 or R_bone.shape[1:] != (n, 3, 3):
@@ -153,8 +247,12 @@ def imu_pose(
     R_measured = R_measured.at[:, index].set(R_bone)
 
     def one_frame(R_meas_Jx3x3, root_3):
+        rest_Jx3x3 = rest
+        for chain in chains:  # the root is measured: its global rotation is R_meas[0]
+            spread = spread_locals(R_meas_Jx3x3[0], R_meas_Jx3x3[chain[-1]], offsets, chain)
+            rest_Jx3x3 = rest_Jx3x3.at[np.asarray(chain[:-1])].set(spread[:-1])
         return kinematics.forward_kinematics_measured(
-            rest, R_meas_Jx3x3, measured_J, root_3, offsets, skeleton.parents
+            rest_Jx3x3, R_meas_Jx3x3, measured_J, root_3, offsets, skeleton.parents
         )
 
     R_global, joints, R_local = jax.vmap(one_frame)(R_measured, root)
@@ -176,12 +274,13 @@ CENTRE_PLACEMENTS = IMU_PLACEMENTS[:2]
 
 
 @functools.cache
-def _imu_solver(skeleton: Skeleton, placement: str):
+def _imu_solver(skeleton: Skeleton, placement: str, spine: str):
     """The jitted FK solve of a batch of frames, each with its own calibration and offsets."""
 
     def one(q_imu, q_bone, q_ref, centre, offsets):
         R_bone = bone_orientations(q_imu[None], q_bone, q_ref)
-        relative_Jx3 = imu_pose(R_bone, skeleton, None, offsets_Jx3=offsets).joints_TxJx3[0]
+        pose = imu_pose(R_bone, skeleton, None, offsets_Jx3=offsets, spine=spine)
+        relative_Jx3 = pose.joints_TxJx3[0]
         if placement == "joint_mean":  # a lost sensor's NaN joints do not move the others
             anchor_3 = jnp.nanmean(relative_Jx3, axis=0)
         else:
@@ -192,7 +291,8 @@ def _imu_solver(skeleton: Skeleton, placement: str):
 
 
 def imu_estimates(frames: Mapping[str, ArrayLike], skeleton: Skeleton = TOTALCAPTURE_21,
-                  chunk: int = 1024, placement: str = "joint_mean") -> np.ndarray:
+                  chunk: int = 1024, placement: str = "joint_mean", spine: str = "fixed"
+                  ) -> np.ndarray:
     """World joints ``(N, J, 3)`` from each frame's IMU readings by the FK solve.
 
     ``frames`` maps ``imu_quat_wxyz`` (N,S,4), ``imu_bone_wxyz`` (N,S,4), ``imu_ref_wxyz``
@@ -208,12 +308,13 @@ def imu_estimates(frames: Mapping[str, ArrayLike], skeleton: Skeleton = TOTALCAP
     208 mm per subject). On the demo, placing the joint mean cut the IMU stream's MPJPE from 79
     to 50 mm on seen and from 126 to 97 mm on unseen subjects. Each frame uses its subject's rest
     offsets. Frames with a lost sensor (NaN) give NaN in the joints below it, which
-    :func:`tcjax.input.finite_rows` leaves out of training.
+    :func:`tcjax.input.finite_rows` leaves out of training. ``spine`` is :func:`imu_pose`'s
+    (``config.imu.spine``): ``'fixed'``, the paper's, or ``'spread'``.
     """
     if placement not in CENTRE_PLACEMENTS:
         raise ValueError(f"placement: expected one of {CENTRE_PLACEMENTS}, got {placement!r} "
                          "('vision' needs the vision stream: place_on_vision)")
-    solve = _imu_solver(skeleton, placement)
+    solve = _imu_solver(skeleton, placement, _check_spine(spine))
     n = len(frames["centre"])
     out = []
     for start in range(0, n, chunk):

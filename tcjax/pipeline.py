@@ -17,7 +17,7 @@ Workdir layout (``<stage>`` is one of pvh, lstm_pvh, lstm_imu, fusion; a run ``<
 
   <workdir>/cache/<split>/*.npy                 per frame: index, ground truth, volume centre,
                                                 IMU readings and the IMU stream at the volume
-                                                centre, ``imu_at_<placement>.npy``
+                                                centre, ``imu_at_<placement>[_spine_spread].npy``
   <workdir>/<run>/checkpoints/                  orbax: the latest and the best by val. MPJPE
   <workdir>/<run>/metrics.jsonl                 one line per log interval and per validation
   <workdir>/<run>/estimates/<split>.step<N>.npy the best checkpoint's (step N) estimates, world
@@ -141,9 +141,9 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     decay outside [0, 1) or epsilon below 0, a negative ``pvh.shift_m``, an unknown
     ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or ``data.fold_steps``,
     ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
-    least 2, an unknown ``imu.placement``, a negative ``data.worker_count``, an unknown stage,
-    or split names given as one string (the takes that ``data.val_takes`` names are checked
-    against the data, by tcjax.folds)."""
+    least 2, an unknown ``imu.placement`` or ``imu.spine``, a negative ``data.worker_count``,
+    an unknown stage, or split names given as one string (the takes that ``data.val_takes``
+    names are checked against the data, by tcjax.folds)."""
     for section in SECTIONS:
         train = config[section].train
         for key in _COUNTS:
@@ -180,6 +180,8 @@ def check_config(config: ml_collections.ConfigDict) -> None:
         _expect(value in known, f"pvh.model.{key}", f"one of {tuple(known)}", value)
     _expect(config.imu.placement in imu.IMU_PLACEMENTS, "imu.placement",
             f"one of {imu.IMU_PLACEMENTS}", config.imu.placement)
+    _expect(config.imu.get("spine") in imu.SPINE_MODES, "imu.spine",
+            f"one of {imu.SPINE_MODES}", config.imu.get("spine"))
     _expect(_is_int(workers) and workers >= 0, "data.worker_count",
             "an integer >= 0 (0: read in the main process)", workers)
     parse_stages(config.stages)
@@ -327,13 +329,13 @@ class _Pipeline:
     def _imu_stream(self) -> PerSplit:
         """The FK solve at the volume centre (cached in the frame cache per placement), or,
         for ``vision``, moved onto the ``pvh`` stream (tcjax.imu.place_on_vision)."""
-        placement = self.config.imu.placement
+        placement, spine = self.config.imu.placement, self.config.imu.spine
         at_centre = "joint_mean" if placement == "vision" else placement
-        key = f"imu_at_{at_centre}"
+        key = f"imu_at_{at_centre}" + ("" if spine == "fixed" else f"_spine_{spine}")
         for split in self.splits:
             if not self.frames[split].has(key):
                 self.frames[split].put(key, imu.imu_estimates(self.frames[split],
-                                                              placement=at_centre))
+                                                              placement=at_centre, spine=spine))
         streams = {s: self.frames[s][key] for s in self.splits}
         if placement != "vision":
             return streams
