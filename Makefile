@@ -1,12 +1,13 @@
 # tcjax — every target creates the virtual environment itself when it is missing.
 PYTHON ?= python3
+comma  := ,
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 RUN_STAMP := $(VENV)/.installed-run
 STAMP  := $(VENV)/.installed-dev
 TORCH_VENV ?= .venv-torch
 
-.PHONY: install test lint bench synth dataset train sweep eval demo benchmark
+.PHONY: install test lint bench synth dataset train sweep eval demo cameras benchmark
 
 # The pipeline's places. DATA is a TotalCapture root: a real download
 # (`make dataset DATA=/path/to/TotalCapture`, remembered in DATA_MEMO, so that the `make train`
@@ -20,6 +21,9 @@ DATA_MEMO  := data/.last-capture
 DATA       ?= $(or $(shell cat $(DATA_MEMO) 2>/dev/null),$(SYNTH_DIR))
 # One tfds directory per capture: building one never overwrites another.
 TFDS_DIR   ?= data/tfds/$(notdir $(abspath $(DATA)))
+# The builder configs `make dataset` builds (comma-separated): pvh (every camera), pvh_cams1357,
+# pvh_cams2468 (camera subsets), mattes.
+DATASET_CONFIGS ?= pvh
 CONFIG     ?= experiments/demo.py
 EXPERIMENT := $(basename $(notdir $(firstword $(subst :, ,$(CONFIG)))))
 WORKDIR    ?= work/$(EXPERIMENT)
@@ -31,7 +35,7 @@ install: $(STAMP)
 # JAX's persistent compilation cache for the pipeline's steps: a rerun after a change (a new
 # config, another dataset) skips the compilations it has seen.
 JAX_CACHE ?= $(CURDIR)/.cache/jax
-synth dataset train sweep eval demo: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
+synth dataset train sweep eval demo cameras: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
 # dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the
@@ -67,7 +71,7 @@ bench: $(STAMP) $(TORCH_VENV)/.installed-stamp
 # --- the pipeline: capture → tfds dataset → training → evaluation ------------------------------
 # Each step leaves a stamp, so a rerun redoes only what its inputs changed.
 SYNTH_STAMP   := $(SYNTH_DIR)/.complete
-DATASET_STAMP := $(TFDS_DIR)/.complete
+DATASET_STAMP := $(TFDS_DIR)/.complete-$(subst $(comma),-,$(DATASET_CONFIGS))
 TRAIN_STAMP   := $(WORKDIR)/.complete
 EVAL_STAMP    := $(RESULTS)/metrics.json
 
@@ -86,7 +90,7 @@ $(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/protocol.py tcjax/files.py tcja
 		tcjax/matting.py tcjax/cameras.py $(wildcard tcjax/formats/totalcapture/*.py) \
 		$(filter-out %_test.py,$(wildcard data_pipelines/total_capture/*.py))
 	$(PY) -m data_pipelines.total_capture --manual_dir $(DATA) --data_dir $(TFDS_DIR) \
-		--config pvh --workers $(WORKERS) --overwrite
+		--config $(DATASET_CONFIGS) --workers $(WORKERS) --overwrite
 	$(if $(DATA_DEP),,echo $(abspath $(DATA)) > $(DATA_MEMO))
 	touch $@
 
@@ -112,11 +116,21 @@ eval: $(EVAL_STAMP)
 $(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/scoring.py tcjax/tables.py \
 		tcjax/figures.py
 	$(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) --capture=$(DATA) \
-		--config=$(CONFIG) --data_dir=$(TFDS_DIR) > /dev/null
+		--config=$(CONFIG) --data_dir=$(TFDS_DIR) $(if $(EVAL_SPLIT),--split=$(EVAL_SPLIT)) \
+		> /dev/null
 
 # Always the synthetic capture and the demo config, whatever DATA and CONFIG say.
 demo:
 	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py
+
+# Seen and unseen cameras (experiments/cameras.py) on the demo's capture: trained on cameras
+# 1, 3, 5, 7; one table on those, one on cameras 2, 4, 6, 8 (results/cameras/*_cameras/).
+CAMERAS_ARGS = DATA=$(SYNTH_DIR) CONFIG=experiments/cameras.py \
+	DATASET_CONFIGS=pvh_cams1357,pvh_cams2468 WORKDIR=work/cameras
+cameras:
+	@$(MAKE) --no-print-directory eval $(CAMERAS_ARGS) RESULTS=results/cameras/seen_cameras
+	@$(MAKE) --no-print-directory eval $(CAMERAS_ARGS) RESULTS=results/cameras/unseen_cameras \
+		EVAL_SPLIT=pvh_cams2468/test
 
 # The benchmark: a larger capture of its own and experiments/benchmark.py, unattended
 # (≤ 90 minutes on 2 CPU cores); it writes results/benchmark/.

@@ -31,7 +31,8 @@ _FRAMES = flags.DEFINE_integer("frames", 40, "Frames per synthetic sequence.")
 _WIDTH = flags.DEFINE_integer("width", 480, "Width of the synthetic videos, pixels.")
 _HEIGHT = flags.DEFINE_integer("height", 270, "Height of the synthetic videos, pixels.")
 _WORKERS = flags.DEFINE_integer("workers", os.cpu_count() or 1, "Build processes.")
-_CONFIG = flags.DEFINE_enum("config", "pvh", ["pvh", "mattes"], "Builder config.")
+_CONFIG = flags.DEFINE_enum("config", "pvh", [c.name for c in Builder.BUILDER_CONFIGS],
+                            "Builder config.")
 _OUT = flags.DEFINE_string("out", BENCH_JSON, "The JSON file whose dataset section is replaced.")
 
 _SEQUENCES = ("rom1", "walking1", "walking2", "acting3")

@@ -2,12 +2,16 @@
 
     python -m tcjax.evaluate --workdir=work/demo [--out=results/demo] [--capture=data/synth] \
         [--config=experiments/demo.py] [--data_dir=data/tfds] [--nopictures] \
-        [--bootstrap_resamples=2000] [--bootstrap_seed=0]
+        [--bootstrap_resamples=2000] [--bootstrap_seed=0] [--split=pvh_cams2468/test]
 
 Loads the test predictions that ``tcjax.pipeline`` writes and scores them (``tcjax.scoring``: which
 files, which frames, which subjects are seen), writes the tables (``tcjax.tables``) and draws the
 pictures (``tcjax.figures``). Only the scorer reads the ground truth; the frames shown in pictures
 are chosen by frame number.
+
+``--split`` scores one evaluation split of the config (``predictions/<split>.npz``) instead of
+``test``: under a camera protocol (experiments/cameras.py), ``pvh_cams2468/test`` is the same test
+frames seen through the unseen cameras. Every table names the cameras its vision stream saw.
 
 Writes into ``--out`` (default ``results/<workdir name>``):
   table.md, table.csv, metrics.json    Table 3 on the 21 joints, ``{stream: {column: mm}}``
@@ -74,21 +78,30 @@ _FRAMES_SHOWN = 3
 _CAMERAS_SHOWN = 4
 
 
-def format_evaluation(scores: Scores, workdir: Path, pictures: Sequence[Path]) -> str:
+def views_label(cameras: Sequence[int] | None) -> str:
+    """'cameras 1, 3, 5, 7': the views a table's vision stream used ('' when unknown)."""
+    return "" if cameras is None else "cameras " + ", ".join(str(k) for k in cameras)
+
+
+def format_evaluation(scores: Scores, workdir: Path, pictures: Sequence[Path],
+                      split: str = "test") -> str:
     """The whole evaluation as Markdown: what the command prints and writes to ``evaluation.md``."""
     f = scores.extra["frames"]
+    views = views_label(scores.extra.get("cameras"))
+    on = f", {views}" if views else ""
     parts = [
-        f"# Evaluation of {workdir}\n",
+        f"# Evaluation of {workdir}" + ("" if split == "test" else f", split {split}") + "\n",
         f"{f['scored']} of {f['total']} test frames scored ({f['seen']} of seen subjects "
-        f"{scores.extra['seen_subjects']}, {f['unseen']} unseen).\n",
+        f"{scores.extra['seen_subjects']}, {f['unseen']} unseen)"
+        + (f"; every column's vision stream saw {views}" if views else "") + ".\n",
     ]
     if scores.extra["missing_streams"]:
         parts.append("Not in the predictions, so not in the tables: "
                      + ", ".join(STREAM_NAMES[s] for s in scores.extra["missing_streams"])
                      + ".\n")
-    parts += ["## Table 3: MPJPE (mm), 21 joints\n", tables.format_table(scores.table21)]
+    parts += [f"## Table 3: MPJPE (mm), 21 joints{on}\n", tables.format_table(scores.table21)]
     if scores.table16:
-        parts += ["## MPJPE (mm), 16 joints\n", tables.format_table(scores.table16)]
+        parts += [f"## MPJPE (mm), 16 joints{on}\n", tables.format_table(scores.table16)]
     parts += ["## Root-relative and PA-MPJPE, 21 joints\n",
               scoring.format_extra(scores.extra["joints21"])]
     parts.append(scoring.format_claims(scores.claims))
@@ -156,14 +169,15 @@ def _cameras_for_video(cameras: Camera, height: int, width: int) -> Camera:
 def capture_frames(
     capture_root: Path, subject: int, sequence: str, frames_F: np.ndarray,
     truth_FxJx3: np.ndarray, num_frames: int, cameras: Camera,
-    num_shown: int = _CAMERAS_SHOWN,
+    camera_numbers: Sequence[int] | None = None, num_shown: int = _CAMERAS_SHOWN,
 ) -> tuple[np.ndarray, Camera, list[int]] | None:
     """Camera frames ``(F, C, H, W, 3)`` uint8 BGR of aligned ``frames_F`` of one sequence, the
     ``C`` stacked cameras that filmed them and their 1-based numbers; None (logged) when the
     capture lacks them.
 
-    ``cameras``: the rig's stacked cameras as the dataset's examples carry them
-    (``protocol.cameras_from_example``; camera k at index k − 1). The dataset cut every stream to
+    ``cameras``: the stacked cameras as the dataset's examples carry them
+    (``protocol.cameras_from_example``), and ``camera_numbers`` their numbers in the capture
+    (``protocol.camera_numbers``; default 1..C). The dataset cut every stream to
     ``num_frames`` at its start or its end (``tc.align_streams``); which one is found by matching
     the capture's ground truth to ``truth_FxJx3`` (metres), which also catches a capture that is
     not the one the dataset was built from.
@@ -184,9 +198,15 @@ def capture_frames(
                        "predictions' (is --capture the capture the dataset was built from?)",
                        entry.files["gt_pos"])
         return None
-    usable = [k for k in entry.videos if k <= num_cameras(cameras)]
+    numbers_C = (list(range(1, num_cameras(cameras) + 1)) if camera_numbers is None
+                 else [int(k) for k in camera_numbers])
+    if len(numbers_C) != num_cameras(cameras):
+        raise ValueError(f"camera_numbers: expected {num_cameras(cameras)} numbers, one per "
+                         f"camera, got {numbers_C}")
+    usable = [k for k in numbers_C if k in entry.videos]
     if not usable:
-        logger.warning("no camera frames drawn: %s has no video", entry.directory)
+        logger.warning("no camera frames drawn: %s has no video of cameras %s",
+                       entry.directory, numbers_C)
         return None
     numbers = usable[:num_shown]
     images = []
@@ -197,7 +217,7 @@ def capture_frames(
         images.append(np.stack([tc.read_video(entry.videos[k], int(f), int(f) + 1)[0]
                                 for f in frames_F + offset]))
     images_FxCxHxWx3 = np.stack(images, axis=1)
-    shown = figures.camera_at(cameras, np.array([k - 1 for k in numbers]))
+    shown = figures.camera_at(cameras, np.array([numbers_C.index(k) for k in numbers]))
     return (images_FxCxHxWx3, _cameras_for_video(shown, *images_FxCxHxWx3.shape[2:4]),
             numbers)
 
@@ -245,7 +265,7 @@ def _draw_on_camera_frames(one: Predictions, estimate: str, capture_root: Path,
     # The aligned length of the sequence: the test split holds all of its frames.
     got = capture_frames(capture_root, subject, sequence, one.frame_N[shown],
                          one.truth_NxJx3[shown], int(one.frame_N.max()) + 1,
-                         protocol.cameras_from_example(example))
+                         protocol.cameras_from_example(example), protocol.camera_numbers(example))
     if got is None:
         return None
     images, cams, numbers = got
@@ -334,6 +354,7 @@ def evaluate(
     pictures: bool = True,
     resamples: int = scoring.BOOTSTRAP_RESAMPLES,
     seed: int = scoring.BOOTSTRAP_SEED,
+    split: str | None = None,
 ) -> Evaluation:
     """Scores the test predictions of ``workdir`` and writes tables and pictures to ``out_dir``
     (default ``results/<workdir name>``); see the module docstring.
@@ -347,11 +368,11 @@ def evaluate(
     """
     workdir = Path(workdir)
     out = Path(out_dir) if out_dir is not None else Path("results") / workdir.resolve().name
-    scores = scoring.score(scoring.load_predictions(workdir), resamples, seed)
+    scores = scoring.score(scoring.load_predictions(workdir, split), resamples, seed)
     made = make_pictures(scores.frames, out,
                          None if capture_root is None else Path(capture_root),
                          source_fn) if pictures else []
-    text = format_evaluation(scores, workdir, made)
+    text = format_evaluation(scores, workdir, made, split or "test")
     written = {"extra_metrics.json": files.write_json(out / "extra_metrics.json", scores.extra),
                "claims.json": files.write_json(out / "claims.json", scores.claims),
                "evaluation.md": files.write_text(out / "evaluation.md", text)}
@@ -389,6 +410,9 @@ def define_flags(flag_values: flags.FlagValues = flags.FLAGS,
                          "interval.", lower_bound=1, flag_values=flag_values)
     flags.DEFINE_integer("bootstrap_seed", scoring.BOOTSTRAP_SEED,
                          "Seed of the claims' bootstrap.", flag_values=flag_values)
+    flags.DEFINE_string("split", None, "The evaluation split to score (one of the config's "
+                        "data.eval_splits, e.g. pvh_cams2468/test); default test, else its "
+                        "seen/unseen halves.", flag_values=flag_values)
 
 
 def _evaluate_flags(flag_values: flags.FlagValues) -> int:
@@ -404,7 +428,7 @@ def _evaluate_flags(flag_values: flags.FlagValues) -> int:
                           flag_values["capture"].value,
                           tfds_source_fn(name, data_dir) if draw else None, draw,
                           flag_values["bootstrap_resamples"].value,
-                          flag_values["bootstrap_seed"].value)
+                          flag_values["bootstrap_seed"].value, flag_values["split"].value)
     except (FileNotFoundError, ValueError) as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 1

@@ -274,7 +274,7 @@ CENTRE_PLACEMENTS = IMU_PLACEMENTS[:2]
 
 
 @functools.cache
-def _imu_solver(skeleton: Skeleton, placement: str, spine: str):
+def _imu_solver(skeleton: Skeleton, placement: str, spine: str = "fixed"):
     """The jitted FK solve of a batch of frames, each with its own calibration and offsets."""
 
     def one(q_imu, q_bone, q_ref, centre, offsets):

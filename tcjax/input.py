@@ -101,12 +101,35 @@ def check_built(name: str, data_dir: str | os.PathLike) -> None:
         "--config.data.data_dir at the directory it was built into (data/tfds/<capture>).")
 
 
+def dataset_split(name: str, split: str) -> tuple[str, str]:
+    """(dataset, split) that a config's split name reads: ``split`` of ``name``, or, written
+    ``<config>/<split>``, that split of another builder config of the same dataset and version.
+
+    ``dataset_split("total_capture/pvh_cams1357", "pvh_cams2468/test")`` is
+    ``("total_capture/pvh_cams2468", "test")``: a model trained on cameras 1, 3, 5, 7 tested on
+    cameras 2, 4, 6, 8 (docs/protocol.md, "Camera subsets").
+    """
+    config, sep, plain = split.rpartition("/")
+    if not sep:
+        return name, split
+    if not config or not plain or "/" in config:
+        raise ValueError(f"split: expected <split> or <config>/<split>, got {split!r}")
+    base, _, version = name.partition(":")
+    family, slash, _ = base.rpartition("/")
+    if not slash:
+        raise ValueError(f"split {split!r} names a builder config, but the dataset {name!r} has "
+                         "none (expected <dataset>/<config>)")
+    return f"{family}/{config}" + (f":{version}" if version else ""), plain
+
+
 def open_source(name: str, split: str, data_dir: str) -> Sequence[dict[str, Any]]:
-    """The tfds random-access data source of ``name`` (e.g. ``total_capture/pvh``) for ``split``.
+    """The tfds random-access data source of ``name`` (e.g. ``total_capture/pvh``) for ``split``
+    (or, for ``<config>/<split>``, of another config: :func:`dataset_split`).
 
     Raises FileNotFoundError naming the directory (see :func:`check_built`) when the dataset is
     not built there, instead of tfds's list of every dataset it knows.
     """
+    name, split = dataset_split(name, split)
     check_built(name, data_dir)
     return tfds.data_source(name, split=split, data_dir=data_dir, download=False)
 

@@ -58,7 +58,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from tcjax import files, folds, imu, models
+from tcjax import files, folds, imu, models, protocol
 from tcjax import input as tcinput
 from tcjax import workdir as tcworkdir
 from tcjax.models.conv3d import CONV_IMPLS
@@ -424,7 +424,8 @@ class _Pipeline:
     def write_predictions(self) -> list[Path]:
         """``predictions/<split>.npz`` for each evaluation split: index, ground truth, ``imu``
         (placed on vision: once ``pvh`` is trained), every stream whose run has been trained,
-        ``average`` (the mean of the two TSP streams) and, last, ``mean_pose``."""
+        ``average`` (the mean of the two TSP streams), ``mean_pose``, and ``cameras`` (C,) the
+        camera numbers of the split's examples."""
         trained = [stage.writes for stage in STAGES
                    if best_step(self.workdir / stage.name) is not None]
         needs_vision = self.config.imu.placement == "vision"
@@ -439,6 +440,9 @@ class _Pipeline:
                 arrays["average"] = np.asarray(
                     models.average_fusion(arrays[Stream.PVH_TSP], arrays[Stream.IMU_TSP]))
             arrays[str(Stream.MEAN_POSE)] = self.stream(Stream.MEAN_POSE)[split][:]
+            # The views the vision stream saw on this split (a camera protocol tests on others).
+            arrays["cameras"] = np.asarray(protocol.camera_numbers(self.sources[split][0]),
+                                           np.int32)
             written.append(files.write_npz(self.workdir / "predictions" / f"{split}.npz", **arrays))
         return written
 

@@ -8,7 +8,13 @@ the feed nor the scorer imports the builder:
   ``select_sequences`` to find which of them a capture holds.
 - ``example_spec``: every array key of an example with its shape and dtype (docs/conventions.md,
   "The dataset example").
-- ``camera_arrays`` / ``cameras_from_example``: how the cameras travel inside an example.
+- ``camera_arrays`` / ``cameras_from_example`` / ``camera_numbers``: how the cameras travel
+  inside an example.
+
+The number of cameras C is the dataset's: the capture's ``calibration.cal`` says how many it has
+(TotalCapture's rig has 8, ``TOTALCAPTURE_CAMERAS``) and a builder config may keep a subset of
+them; every camera array of an example is ``(C, ...)`` and ``camera_numbers`` (C,) says which
+cameras of the calibration (1-based) they are.
 """
 
 from __future__ import annotations
@@ -24,7 +30,9 @@ from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21
 
 logger = logging.getLogger(__name__)
 
-NUM_CAMERAS = 8
+TOTALCAPTURE_CAMERAS = 8
+"""Cameras of TotalCapture's own rig; a capture may have any number (its calibration says).
+"""
 NUM_JOINTS = TOTALCAPTURE_21.num_joints
 NUM_IMUS = len(IMU_SITES)
 
@@ -50,18 +58,22 @@ SEEN_SUBJECTS: tuple[int, ...] = PROTOCOL["train"][0]
 Spec = dict[str, tuple[tuple[int | None, ...], np.dtype]]
 
 
-def example_spec(output: str = "pvh", grid_size: int = 30) -> Spec:
+def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | None = None) -> Spec:
     """Every array key of an example → (shape, dtype); None marks a size fixed per dataset (the
-    matte resolution). ``sequence`` (a string) is not listed. This is docs/conventions.md's table.
+    matte resolution, and the camera count when ``num_cameras`` is None). ``sequence`` (a
+    string) is not listed. This is docs/conventions.md's table.
 
     Args:
       output: one of ``OUTPUTS``: 'pvh' adds ``volume`` (grid_size³ uint8), 'mattes' adds
         ``mattes`` (C×H×W uint8).
       grid_size: voxels along each edge of the stored volume.
+      num_cameras: C, the cameras of every camera array; None: the dataset's, whatever it is.
     """
     if output not in OUTPUTS:
         raise ValueError(f"output: expected one of {OUTPUTS}, got {output!r}")
-    C, J, S = NUM_CAMERAS, NUM_JOINTS, NUM_IMUS
+    if num_cameras is not None and num_cameras < 1:
+        raise ValueError(f"num_cameras: expected at least 1 or None, got {num_cameras}")
+    C, J, S = num_cameras, NUM_JOINTS, NUM_IMUS
     f32, i32, u8 = np.dtype(np.float32), np.dtype(np.int32), np.dtype(np.uint8)
     spec: Spec = {
         "subject": ((), i32),
@@ -77,6 +89,7 @@ def example_spec(output: str = "pvh", grid_size: int = 30) -> Spec:
         "joints": ((J, 3), f32),
         "joint_quat_wxyz": ((J, 4), f32),
         "bone_offsets": ((J, 3), f32),
+        "camera_numbers": ((C,), i32),
         "camera_intrinsics": ((C, 4), f32),
         "camera_dist": ((C, 5), f32),
         "camera_R": ((C, 3, 3), f32),
@@ -135,15 +148,30 @@ def select_sequences(index: _CaptureIndex, split: str) -> tuple[list[Any], list[
 # ----------------------------------------------------------------------------- cameras
 
 
-def camera_arrays(cams: Sequence[cameras_lib.Camera]) -> dict[str, np.ndarray]:
-    """Cameras → the example's camera keys: intrinsics (C,4) fx fy cx cy px, dist (C,5) OpenCV
-    k1 k2 p1 p2 k3, R (C,3,3) world→camera, t (C,3) m, image_hw (2,) the pixels they describe."""
+def camera_arrays(
+    cams: Sequence[cameras_lib.Camera], numbers: Sequence[int] | None = None
+) -> dict[str, np.ndarray]:
+    """Cameras → the example's camera keys: numbers (C,) 1-based in the calibration, intrinsics
+    (C,4) fx fy cx cy px, dist (C,5) OpenCV k1 k2 p1 p2 k3, R (C,3,3) world→camera, t (C,3) m,
+    image_hw (2,) the pixels they describe.
+
+    Args:
+      cams: the C cameras.
+      numbers: their numbers in the capture's calibration (camera k is ``camK``); default
+        1..C.
+    """
     if not cams:
         raise ValueError("cams: expected at least one camera, got none")
+    numbers = tuple(range(1, len(cams) + 1)) if numbers is None else tuple(numbers)
+    if len(numbers) != len(cams) or len(set(numbers)) != len(numbers) or min(numbers) < 1:
+        raise ValueError(
+            f"numbers: expected {len(cams)} distinct camera numbers >= 1, got {numbers}"
+        )
     sizes = {(int(c.height), int(c.width)) for c in cams}
     if len(sizes) != 1:
         raise ValueError(f"cams: expected one image size for all cameras, got {sorted(sizes)}")
     return {
+        "camera_numbers": np.array(numbers, np.int32),
         "camera_intrinsics": np.array(
             [[float(c.fx), float(c.fy), float(c.cx), float(c.cy)] for c in cams], np.float32
         ),
@@ -172,3 +200,11 @@ def cameras_from_example(example: Mapping[str, Any]) -> cameras_lib.Camera:
             for c in range(C)
         ]
     )
+
+
+def camera_numbers(example: Mapping[str, Any]) -> tuple[int, ...]:
+    """The calibration's numbers (1-based) of the example's C cameras, in the order of its camera
+    arrays; an example without ``camera_numbers`` (built before it existed) has cameras 1..C."""
+    if "camera_numbers" in example:
+        return tuple(int(k) for k in np.asarray(example["camera_numbers"]).reshape(-1))
+    return tuple(range(1, len(np.asarray(example["camera_intrinsics"])) + 1))

@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -101,6 +101,8 @@ class Predictions:
       streams: ``{stream: (N, J, 3) world metres}`` in ``STREAMS`` order, present ones only.
       split_N, row_N: the tfds split and the row in it that each frame came from.
       missing: the streams of ``STREAMS`` absent from the files.
+      cameras: the camera numbers (1-based) the vision stream saw, as the predictions files
+        record them; None when they do not (written before they did) or differ between files.
     """
 
     subject_N: np.ndarray
@@ -111,6 +113,7 @@ class Predictions:
     split_N: np.ndarray
     row_N: np.ndarray
     missing: tuple[str, ...]
+    cameras: tuple[int, ...] | None = None
 
     def subset(self, mask_N: np.ndarray) -> Predictions:
         """The rows where ``mask_N`` is True (or at the integer indices it holds)."""
@@ -129,13 +132,23 @@ class Predictions:
         return len(self.frame_N)
 
 
-def prediction_files(workdir: Path) -> dict[str, Path]:
+def prediction_files(workdir: Path, split: str | None = None) -> dict[str, Path]:
     """``{split: path}`` of the test predictions in ``workdir``: ``test``, else the seen/unseen
-    halves. FileNotFoundError naming the paths looked for when there are none."""
+    halves; or, given ``split`` (an evaluation split of the config, ``pvh_cams2468/test``), that
+    split's file. FileNotFoundError naming the paths looked for when there are none."""
     workdir = Path(workdir)
     if not workdir.is_dir():
         raise FileNotFoundError(f"workdir {workdir}: no such directory")
     directory = workdir / "predictions"
+    if split is not None:
+        path = directory / f"{split}.npz"
+        if not path.is_file():
+            have = sorted(str(p.relative_to(directory).with_suffix(""))
+                          for p in directory.rglob("*.npz")) if directory.is_dir() else []
+            raise FileNotFoundError(f"workdir {workdir}: no predictions of split {split!r} "
+                                    f"({path}); it has {have or 'none'}. The config's "
+                                    "data.eval_splits must include it")
+        return {split: path}
     union = directory / "test.npz"
     if union.is_file():
         return {"test": union}
@@ -174,15 +187,18 @@ def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], int]:
                 f"{path}: {stream}: expected shape {truth.shape} (as joints), "
                 f"got {arrays[stream].shape}"
             )
+    if "cameras" in arrays and arrays["cameras"].ndim != 1:
+        raise ValueError(f"{path}: cameras: expected shape (C,), got {arrays['cameras'].shape}")
     if n == 0:
         raise ValueError(f"{path}: holds no frames")
     return arrays, n
 
 
-def load_predictions(workdir: str | Path) -> Predictions:
-    """The test predictions of ``workdir`` (see the module docstring), streams that some file
-    lacks left out with a logged line naming the stage that makes them."""
-    files = prediction_files(Path(workdir))
+def load_predictions(workdir: str | Path, split: str | None = None) -> Predictions:
+    """The test predictions of ``workdir`` (see the module docstring; ``split``: of that split
+    alone, as ``prediction_files``), streams that some file lacks left out with a logged line
+    naming the stage that makes them."""
+    files = prediction_files(Path(workdir), split)
     parts = {split: _read_npz(path) for split, path in files.items()}
     present = [s for s in STREAMS if all(s in arrays for arrays, _ in parts.values())]
     for stream in STREAMS:
@@ -207,7 +223,14 @@ def load_predictions(workdir: str | Path) -> Predictions:
         split_N=np.concatenate([np.full(n, split) for split, (_, n) in parts.items()]),
         row_N=np.concatenate([np.arange(n) for _, n in parts.values()]),
         missing=tuple(s for s in STREAMS if s not in present),
+        cameras=_cameras([arrays.get("cameras") for arrays, _ in parts.values()]),
     )
+
+
+def _cameras(per_file: Sequence[np.ndarray | None]) -> tuple[int, ...] | None:
+    """The camera numbers all the files record alike, else None."""
+    found = {None if c is None else tuple(int(k) for k in c) for c in per_file}
+    return found.pop() if len(found) == 1 else None
 
 
 def scored_frames(preds: Predictions) -> tuple[np.ndarray, dict[str, int]]:
@@ -416,6 +439,7 @@ def score(preds: Predictions, resamples: int = BOOTSTRAP_RESAMPLES,
                    "seen": int((groups == "seen").sum()),
                    "unseen": int((groups == "unseen").sum())},
         "seen_subjects": list(SEEN_SUBJECTS),
+        "cameras": None if preds.cameras is None else list(preds.cameras),
         "missing_streams": list(preds.missing),
         "joints21": extra_metrics(p.streams, p.truth_NxJx3, groups),
     }

@@ -75,6 +75,7 @@ class FakeCapture:
             "joint_quat_wxyz": np.tile(q_root, (TOTALCAPTURE_21.num_joints, 1)),
             "bone_offsets": TOTALCAPTURE_21.offsets.astype(np.float32),
             "volume_voxel_size": np.float32(EXTENT / VOLUME_SIZE),
+            "camera_numbers": np.arange(1, 9, dtype=np.int32),
             "camera_intrinsics": np.tile(np.float32([500, 500, 240, 135]), (8, 1)),
             "camera_dist": np.zeros((8, 5), np.float32),
             "camera_R": np.tile(np.eye(3, dtype=np.float32), (8, 1, 1)),

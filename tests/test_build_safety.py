@@ -44,7 +44,7 @@ def _config_dir(data_dir: Path) -> Path:
 
 
 def _snapshot(data_dir: Path) -> dict[str, bytes]:
-    version = _config_dir(data_dir) / "1.0.0"
+    version = _config_dir(data_dir) / "1.1.0"
     return {p.name: p.read_bytes() for p in sorted(version.iterdir())}
 
 
@@ -89,7 +89,7 @@ def test_a_rebuild_that_fails_keeps_the_finished_dataset(copies, monkeypatch):
     with pytest.raises(OSError, match="No space left"):
         _prepare(data_dir, capture)
     assert _snapshot(data_dir) == before
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.0.0"]
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
     assert _split_sizes(data_dir) == DUMMY_SPLITS
 
 
@@ -129,7 +129,7 @@ def test_a_rebuild_killed_outright_keeps_the_finished_dataset_and_the_next_clear
     assert run.returncode == -9, run.stderr[-3000:]
     assert _snapshot(data_dir) == before
     assert _split_sizes(data_dir) == DUMMY_SPLITS
-    leftovers = [p for p in _config_dir(data_dir).iterdir() if p.name != "1.0.0"]
+    leftovers = [p for p in _config_dir(data_dir).iterdir() if p.name != "1.1.0"]
     assert leftovers and all(p.name.startswith("incomplete.") for p in leftovers)
     assert any((p / "scratch").is_dir() for p in leftovers)
 
@@ -138,14 +138,14 @@ def test_a_rebuild_killed_outright_keeps_the_finished_dataset_and_the_next_clear
         builder = _prepare(data_dir, capture)
     for p in leftovers:
         assert f"removing {p} (left by a build that did not finish)" in caplog.text
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.0.0"]
-    assert builder.data_dir == str(_config_dir(data_dir) / "1.0.0")
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
+    assert builder.data_dir == str(_config_dir(data_dir) / "1.1.0")
     expected = {"train": 5, "test": 5, "test_seen": 5}
     assert _split_sizes(data_dir) == expected
     reread = tfds.builder("total_capture/mattes", data_dir=str(data_dir))
     assert {k: v.num_examples for k, v in reread.info.splits.items()} == expected
     for name in ("dataset_info.json", "features.json", "metadata.json"):
-        text = (_config_dir(data_dir) / "1.0.0" / name).read_text()
+        text = (_config_dir(data_dir) / "1.1.0" / name).read_text()
         assert "incomplete" not in text and str(data_dir) not in text, name
 
 
@@ -157,15 +157,15 @@ def test_without_an_atomic_exchange_the_old_version_is_renamed_aside_and_restore
     capture, data_dir = copies
     monkeypatch.setattr(publish, "_exchange", lambda a, b: False)
     _prepare(data_dir, capture)
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.0.0"]
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
     assert _split_sizes(data_dir) == DUMMY_SPLITS
 
-    version = _config_dir(data_dir) / "1.0.0"
+    version = _config_dir(data_dir) / "1.1.0"
     (version / "marker").write_text("the old version")  # a new build would not have it
     before = _snapshot(data_dir)
-    os.rename(version, version.with_name("superseded.1.0.0"))  # killed between the renames
+    os.rename(version, version.with_name("superseded.1.1.0"))  # killed between the renames
     _prepare(data_dir, capture, tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS)
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.0.0"]
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
     assert _snapshot(data_dir) == before  # restored, then reused as it is
 
 
@@ -268,16 +268,16 @@ def test_given_matte_videos_of_another_size_are_named(copies):
 
 def test_unreadable_or_missing_files_are_named_once(copies):
     """A capture-wide clean plate that does not decode is named once (not per sequence), without
-    a sequence; a missing video names its canonical path."""
+    a sequence; a missing video is found earlier still, by the index, naming its camera."""
     capture, _ = copies
     (capture / "clean_plates" / "cam7.png").write_bytes(b"not a png")
-    (capture / "s1" / "rom1" / "TC_S1_rom1_cam3.mp4").unlink()
     _corrupt_line(capture / "s1" / "rom1" / "gt_skel_gbl_ori.txt", 4)
     with pytest.raises(validate.InvalidCaptureError) as e:
         _validate(capture)
     lines = str(e.value).splitlines()[1:]
     assert lines[0].startswith(f"  s1/rom1: {capture}/s1/rom1/gt_skel_gbl_ori.txt:4: ")
-    assert lines[1:] == [
-        f"  s1/rom1: {capture}/s1/rom1/TC_S1_rom1_cam3.mp4: file not found (video of camera 3)",
-        f"  {capture}/clean_plates/cam7.png: OpenCV cannot decode this image",
-    ]
+    assert lines[1:] == [f"  {capture}/clean_plates/cam7.png: OpenCV cannot decode this image"]
+    (capture / "s1" / "rom1" / "TC_S1_rom1_cam3.mp4").unlink()
+    with pytest.raises(tc.FormatError, match=r"calibration\.cal:1: header says 8 cameras, but 1 "
+                       r"video\(s\) of them are missing: .*TC_S1_rom1_cam3\.mp4 \(camera 3\)"):
+        _validate(capture)

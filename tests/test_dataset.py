@@ -102,6 +102,10 @@ def test_camera_keys_are_enough_for_opencv():
         )
         np.testing.assert_allclose(uv_cv[:, 0], np.asarray(project(cam, X)[0]), atol=1e-2)
     back = protocol.cameras_from_example(keys)
+    assert protocol.camera_numbers(keys) == (1, 2)
+    assert protocol.camera_numbers(protocol.camera_arrays(cams, (7, 3))) == (7, 3)
+    with pytest.raises(ValueError, match="numbers: expected 2 distinct"):
+        protocol.camera_arrays(cams, (3, 3))
     np.testing.assert_allclose(np.asarray(back.R), np.stack([c.R for c in cams]), atol=1e-7)
     np.testing.assert_allclose(np.asarray(back.fx), [1280, 1281])
     assert (back.height, back.width) == (1080, 1920)
@@ -143,7 +147,7 @@ def test_build_options_reject_bad_values(kwargs, name):
 
 
 def test_frame_examples_follow_the_spec(tmp_path):
-    spec = protocol.example_spec("pvh", grid_size=4)
+    spec = protocol.example_spec("pvh", grid_size=4, num_cameras=3)
     T = 3
     rng = np.random.default_rng(3)
     per_frame = {"volume_centre", "imu_quat_wxyz", "imu_acc", "joints", "joint_quat_wxyz",
@@ -349,14 +353,14 @@ def test_an_interrupted_build_leaves_nothing_finished_and_a_rerun_completes(
     with pytest.raises(KeyboardInterrupt):
         _prepare(_builder(data_dir), capture)
     version_dir = data_dir / "total_capture" / "mattes"
-    assert not (version_dir / "1.0.0").exists()
+    assert not (version_dir / "1.1.0").exists()
     assert not list(version_dir.glob("incomplete*"))  # tfds removed its temporary directory
 
     monkeypatch.setattr(sequence, "frame_examples", real)
     builder = _builder(data_dir)
     _prepare(builder, capture)
     assert {k: v.num_examples for k, v in builder.info.splits.items()} == DUMMY_SPLITS
-    assert sorted(p.name for p in (version_dir / "1.0.0").iterdir() if p.is_dir()) == []
+    assert sorted(p.name for p in (version_dir / "1.1.0").iterdir() if p.is_dir()) == []
 
 
 def test_worker_processes_build_what_this_process_builds(capture, tmp_path):
@@ -475,7 +479,7 @@ def test_builds_and_reads_without_tensorflow(capture, tmp_path):
     out = json.loads(run.stdout.strip().splitlines()[-1])
     assert out["tensorflow_loaded"] is False
     assert out["lengths"] == DUMMY_SPLITS
-    spec = protocol.example_spec()
+    spec = protocol.example_spec(num_cameras=8)
     for key, (shape, dtype) in spec.items():
         got_shape, got_type = out["example"][key]
         assert tuple(got_shape) == shape, key

@@ -141,7 +141,7 @@ def test_window_source_is_relative_to_the_last_frame_centre(cached, tmp_path):
 
 
 def test_the_fake_capture_keeps_to_the_dataset_spec():
-    spec = protocol.example_spec("pvh")
+    spec = protocol.example_spec("pvh", num_cameras=8)
     example = FakeCapture(num_frames=2)[0]
     assert set(example) == set(spec) | {"sequence"}
     for key, (shape, dtype) in spec.items():

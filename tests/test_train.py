@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 STREAMS = ("pvh", "imu", "pvh_tsp", "imu_tsp", "average", "fused", "mean_pose")
 # The predictions file's keys in the order written: an appended stream keeps the others' places.
 NPZ_KEYS = ("subject", "sequence", "frame", "joints", "centre",
-            "imu", "pvh", "pvh_tsp", "imu_tsp", "fused", "average", "mean_pose")
+            "imu", "pvh", "pvh_tsp", "imu_tsp", "fused", "average", "mean_pose", "cameras")
 
 
 def tiny_config():
@@ -228,7 +228,7 @@ def test_the_mean_pose_is_the_training_frames_mean_at_each_frames_centre(tmp_pat
     np.testing.assert_allclose(np.load(tmp_path / "mean_pose.npy"), expected, atol=1e-6)
     predictions = np.load(path)
     assert tuple(predictions.files) == ("subject", "sequence", "frame", "joints", "centre",
-                                        "imu", "mean_pose")
+                                        "imu", "mean_pose", "cameras")
     test = [sources["test"][i] for i in range(len(sources["test"]))]
     np.testing.assert_allclose(predictions["centre"], [x["volume_centre"] for x in test])
     np.testing.assert_allclose(predictions["mean_pose"],

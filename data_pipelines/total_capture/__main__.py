@@ -1,7 +1,11 @@
 """Build total_capture from a capture on disk:
 
     python -m data_pipelines.total_capture --manual_dir ROOT --data_dir DIR
-        [--config pvh|mattes|all] [--workers N] [--overwrite] [--file_format array_record|tfrecord]
+        [--config pvh[,pvh_cams1357,...]|all] [--workers N] [--overwrite]
+        [--file_format array_record|tfrecord]
+
+``--config`` takes one builder config, several separated by commas, or ``all``: ``pvh`` (every
+camera of the capture), ``pvh_cams1357`` / ``pvh_cams2468`` (camera subsets), ``mattes``.
 
 ``tfds build`` does the same in principle, but tensorflow-datasets 4.9.10's CLI imports apache_beam
 at start-up, which this project does not install. array_record (the default here) is what
@@ -28,7 +32,10 @@ from tcjax.formats import totalcapture as tc
 
 _MANUAL_DIR = flags.DEFINE_string("manual_dir", None, "TotalCapture root (real or synthetic).")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "tfds data directory to build into.")
-_CONFIG = flags.DEFINE_enum("config", "pvh", ["pvh", "mattes", "all"], "Builder config.")
+_CONFIG_NAMES = [c.name for c in Builder.BUILDER_CONFIGS]
+_CONFIG = flags.DEFINE_list(
+    "config", ["pvh"], f"Builder configs, comma-separated: of {_CONFIG_NAMES}, or 'all'."
+)
 _WORKERS = flags.DEFINE_integer("workers", None, "Processes (default: CPU count).")
 _OVERWRITE = flags.DEFINE_bool(
     "overwrite", False, "Rebuild a finished version (kept until the new one is finished)."
@@ -52,8 +59,14 @@ def main(argv: list[str]) -> int:
         if _OVERWRITE.value
         else tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS
     )
-    config_names = [c.name for c in Builder.BUILDER_CONFIGS]
-    for config in config_names if _CONFIG.value == "all" else [_CONFIG.value]:
+    chosen = _CONFIG_NAMES if _CONFIG.value == ["all"] else _CONFIG.value
+    unknown = [c for c in chosen if c not in _CONFIG_NAMES]
+    if unknown or not chosen:
+        raise app.UsageError(
+            f"--config: unknown builder config(s) {unknown}; expected some of {_CONFIG_NAMES}, "
+            "comma-separated, or 'all'"
+        )
+    for config in chosen:
         builder = Builder(
             data_dir=_DATA_DIR.value,
             config=config,

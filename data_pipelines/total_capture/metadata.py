@@ -8,22 +8,32 @@ sequence's report from ``sequence.build_sequence`` and the protocol sequences th
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from data_pipelines.total_capture.options import BuildOptions
-from tcjax.protocol import NUM_CAMERAS
 from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21
 
 
-def options_metadata(options: BuildOptions) -> dict[str, Any]:
-    """The build options and the orders of the example's joint and IMU axes, for the metadata."""
+def options_metadata(
+    options: BuildOptions, cameras: Sequence[int], capture_cameras: int
+) -> dict[str, Any]:
+    """The build options, the cameras the examples hold, and the orders of the example's joint
+    and IMU axes, for the metadata.
+
+    Args:
+      options: the config's build options.
+      cameras: the calibration's numbers (1-based) of the examples' C cameras, in their order.
+      capture_cameras: how many cameras the capture's calibration has.
+    """
     return {
         "build_options": dataclasses.asdict(options),
         "joint_names": list(TOTALCAPTURE_21.names),
         "joint_parents": list(TOTALCAPTURE_21.parents),
         "imu_sites": list(IMU_SITES),
-        "num_cameras": NUM_CAMERAS,
+        "num_cameras": len(cameras),
+        "cameras": [int(k) for k in cameras],
+        "capture_cameras": int(capture_cameras),
     }
 
 

@@ -19,7 +19,11 @@ class BuildOptions:
     """How frames become examples (one ``BuilderConfig`` of the tfds builder holds one of these).
 
     Attributes:
-      output: 'pvh' (a PVH volume per frame) or 'mattes' (the 8 downsampled mattes per frame).
+      output: 'pvh' (a PVH volume per frame) or 'mattes' (the C downsampled mattes per frame).
+      cameras: the calibration's cameras (1-based numbers, as in ``camK``) the examples are made
+        from, in this order; None: every camera the capture's ``calibration.cal`` has. A subset
+        is a view protocol (Remelli et al. 2020's cameras 1, 3, 5, 7): the PVH, the mattes and
+        the example's camera arrays hold those cameras only.
       grid_size: voxels along each edge of the stored volume (the network's input, 30 in the paper).
       extent_m: edge of the cubic volume around the performer, metres (2.4: a performer of 1.9 m
         with raised arms fits around a centre at hip height).
@@ -34,7 +38,8 @@ class BuildOptions:
         horizontal search area is derived from the camera ring (``sequence.search_box``).
       matte_width: width in pixels of the working mattes (the height keeps the aspect ratio); the
         PVH samples them and the ``mattes`` output stores them. Never upsampled: images narrower
-        than this keep their size.
+        than this keep their size. None: the images' own size (the paper's full-resolution
+        mattes).
       matte_source: 'given' (the dataset's mattes, error if absent), 'clean_plate' (background
         subtraction against each camera's clean plate), or 'auto' (given where a sequence has them
         for every camera, else clean plates).
@@ -48,13 +53,14 @@ class BuildOptions:
     """
 
     output: str = "pvh"
+    cameras: tuple[int, ...] | None = None
     grid_size: int = 30
     extent_m: float = 2.4
     pvh_voxel_m: float = 0.02
     search_voxel_m: float = 0.1
     centre_threshold: float = 0.1
     search_y_m: tuple[float, float] = (-0.1, 2.5)
-    matte_width: int = 240
+    matte_width: int | None = 240
     matte_source: str = "auto"
     matting_method: str = "colour_distance"
     align_policy: str = "start"
@@ -77,8 +83,17 @@ class BuildOptions:
             raise ValueError(
                 f"align_policy: expected one of {tc.ALIGN_POLICIES}, got {self.align_policy!r}"
             )
+        if self.cameras is not None:
+            numbers = tuple(self.cameras)
+            if (not numbers or len(set(numbers)) != len(numbers)
+                    or not all(isinstance(k, int) and k >= 1 for k in numbers)):
+                raise ValueError(
+                    f"cameras: expected distinct camera numbers >= 1 (camK's K) or None, "
+                    f"got {self.cameras!r}"
+                )
+            object.__setattr__(self, "cameras", numbers)
         for name in ("grid_size", "matte_width", "chunk_frames"):
-            if getattr(self, name) < 1:
+            if (name != "matte_width" or self.matte_width is not None) and getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
         if not 0 < self.centre_threshold < 1:
             raise ValueError(
@@ -99,6 +114,18 @@ class BuildOptions:
                 f"pvh_voxel_m: expected 0 < pvh_voxel_m <= extent_m={self.extent_m}, "
                 f"got {self.pvh_voxel_m}"
             )
+
+    def camera_numbers(self, num_calibrated: int) -> tuple[int, ...]:
+        """The cameras (1-based) of a capture whose calibration has ``num_calibrated``; ValueError
+        naming the first of ``cameras`` the calibration lacks."""
+        numbers = tuple(range(1, num_calibrated + 1)) if self.cameras is None else self.cameras
+        beyond = [k for k in numbers if k > num_calibrated]
+        if beyond:
+            raise ValueError(
+                f"cameras: camera {beyond[0]} was asked for, the calibration has "
+                f"{num_calibrated} (cameras 1..{num_calibrated})"
+            )
+        return numbers
 
     @property
     def voxel_size_m(self) -> float:

@@ -33,7 +33,12 @@ import tqdm
 
 from data_pipelines.total_capture import scratch
 from data_pipelines.total_capture.options import BuildOptions
-from data_pipelines.total_capture.sequence import BuiltSequence, build_sequence, matte_size
+from data_pipelines.total_capture.sequence import (
+    BuiltSequence,
+    build_sequence,
+    matte_size,
+    read_rig,
+)
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
 from tcjax.formats import totalcapture as tc
 from tcjax.protocol import sequence_label
@@ -201,11 +206,11 @@ class SequenceStore:
         written beside the scratch space. Frames are ``expected_frames``."""
         if not entries:
             return
-        cam = tc.read_calibration(self.calibration)[0]
-        hw = matte_size(int(cam.height), int(cam.width), self.options.matte_width)
-        out, grid = self.options.output, self.options.grid_size
-        _, stored = scratch.frame_bytes(out, grid, hw)
-        sizes = {sequence_label(e): scratch.scratch_bytes(expected_frames(e), out, grid, hw)
+        numbers, cams = read_rig(self.calibration, self.options)
+        hw = matte_size(int(cams[0].height), int(cams[0].width), self.options.matte_width)
+        out, grid, C = self.options.output, self.options.grid_size, len(numbers)
+        _, stored = scratch.frame_bytes(out, grid, hw, C)
+        sizes = {sequence_label(e): scratch.scratch_bytes(expected_frames(e), out, grid, hw, C)
                  for e in todo}  # fmt: skip
         kept = [n for label, n in sizes.items() if self._uses[label] > 1]
         released = [n for label, n in sizes.items() if self._uses[label] <= 1]

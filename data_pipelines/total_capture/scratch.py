@@ -23,7 +23,7 @@ from types import TracebackType
 
 import numpy as np
 
-from tcjax.protocol import NUM_CAMERAS, example_spec
+from tcjax.protocol import example_spec
 
 PER_FRAME_KEYS = ("volume_centre", "imu_quat_wxyz", "imu_acc", "joints", "joint_quat_wxyz")
 """The per-frame keys every scratch directory holds, besides the output's ``volume``/``mattes``."""
@@ -37,7 +37,9 @@ HEADER_BYTES = 128
 _NO_FALLOCATE = (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL)  # filesystem can't: just write
 
 
-def frame_bytes(output: str, grid_size: int, matte_hw: tuple[int, int]) -> tuple[int, int]:
+def frame_bytes(
+    output: str, grid_size: int, matte_hw: tuple[int, int], num_cameras: int
+) -> tuple[int, int]:
     """(scratch, stored) bytes per frame set: the scratch files' rows, and a lower bound of one
     stored example (its uncompressed keys; the zlib-compressed ``COMPRESSED_KEYS`` count 0).
 
@@ -45,10 +47,11 @@ def frame_bytes(output: str, grid_size: int, matte_hw: tuple[int, int]) -> tuple
       output: 'pvh' or 'mattes' (``BuildOptions.output``).
       grid_size: voxels along each edge of the volume.
       matte_hw: (h, w) pixels of the working mattes (``sequence.matte_size``).
+      num_cameras: C, the cameras of the dataset's examples.
     """
-    spec = example_spec(output, grid_size)
+    spec = example_spec(output, grid_size, num_cameras)
     if output == "mattes":
-        spec["mattes"] = ((NUM_CAMERAS, *matte_hw), spec["mattes"][1])
+        spec["mattes"] = ((num_cameras, *matte_hw), spec["mattes"][1])
 
     def size(key: str) -> int:
         shape, dtype = spec[key]
@@ -59,9 +62,11 @@ def frame_bytes(output: str, grid_size: int, matte_hw: tuple[int, int]) -> tuple
     return scratch, stored
 
 
-def scratch_bytes(num_frames: int, output: str, grid_size: int, matte_hw: tuple[int, int]) -> int:
+def scratch_bytes(
+    num_frames: int, output: str, grid_size: int, matte_hw: tuple[int, int], num_cameras: int
+) -> int:
     """Bytes of one sequence's scratch directory: ``num_frames`` rows and a header per file."""
-    per_frame, _ = frame_bytes(output, grid_size, matte_hw)
+    per_frame, _ = frame_bytes(output, grid_size, matte_hw, num_cameras)
     return num_frames * per_frame + (len(PER_FRAME_KEYS) + 1) * HEADER_BYTES
 
 

@@ -1,7 +1,8 @@
 """One TotalCapture sequence → scratch arrays on disk → its per-frame examples.
 
 ``build_sequence`` reads one sequence through ``tcjax.formats.totalcapture``, cuts its streams to
-one length (``align_streams``), turns each frame set into 8 soft mattes (the dataset's own, or
+one length (``align_streams``), turns each frame set into C soft mattes (the cameras of
+``BuildOptions.cameras``, default all the calibration has) (the dataset's own, or
 background subtraction against the camera's clean plate with ``tcjax.matting``), downsamples them
 and, for the ``pvh`` output, computes a PVH volume centred on the performer found without ground
 truth (``tcjax.pvh``, jit, batched over frames). Per-frame arrays go to ``.npy`` files in a
@@ -32,17 +33,18 @@ from data_pipelines.total_capture.skeletons import SubjectSkeleton
 from tcjax import cameras as cameras_lib
 from tcjax import matting, pvh
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import NUM_CAMERAS, camera_arrays, sequence_label
+from tcjax.protocol import camera_arrays, sequence_label
 
 logger = logging.getLogger(__name__)
 
 # ----------------------------------------------------------------------------- mattes
 
 
-def matte_size(height: int, width: int, matte_width: int) -> tuple[int, int]:
+def matte_size(height: int, width: int, matte_width: int | None) -> tuple[int, int]:
     """(h, w) of the working mattes for ``height × width`` images: width ``min(width,
-    matte_width)``, the height keeping the aspect ratio (at least 1 pixel)."""
-    w = min(int(width), int(matte_width))
+    matte_width)`` (``width`` itself for None), the height keeping the aspect ratio (at least 1
+    pixel)."""
+    w = int(width) if matte_width is None else min(int(width), int(matte_width))
     h = max(1, int(round(height * w / width)))
     return h, w
 
@@ -60,14 +62,13 @@ def downsample_matte(matte_HxW: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 
 
 def _matte_streams(
-    entry: tc.SequenceEntry, options: BuildOptions, num_cameras: int
+    entry: tc.SequenceEntry, options: BuildOptions, cams: Sequence[int]
 ) -> tuple[str, dict[str, int]]:
-    """Where this sequence's mattes come from ('given' or 'clean_plate') and the extra stream
-    lengths that alignment must respect (the given matte videos)."""
-    cams = range(1, num_cameras + 1)
+    """Where this sequence's mattes come from ('given' or 'clean_plate') for cameras ``cams``
+    (1-based) and the extra stream lengths that alignment must respect (the given mattes)."""
     has_given = all(k in entry.mattes for k in cams)
     if options.matte_source == "given" or (options.matte_source == "auto" and has_given):
-        canonical = tc.sequence_paths(".", entry.subject, entry.sequence, num_cameras)
+        canonical = tc.sequence_paths(".", entry.subject, entry.sequence, max(cams))
         for k in cams:
             if k not in entry.mattes:
                 path = entry.directory / "mattes" / canonical.mattes[k - 1].name
@@ -89,13 +90,14 @@ def _frame_mattes(
     source: str,
     options: BuildOptions,
     slices: Mapping[str, slice],
-    num_cameras: int,
+    cams: Sequence[int],
 ) -> list[Iterator[np.ndarray]]:
-    """One iterator per camera yielding its aligned frames' soft mattes (H, W) float32 in [0, 1]."""
+    """One iterator per camera of ``cams`` (1-based) yielding its aligned frames' soft mattes
+    (H, W) float32 in [0, 1]."""
 
     def given(k: int) -> Iterator[np.ndarray]:
         s = slices[f"matte_cam{k}"]
-        yield from tc.iter_matte_frames(entry.mattes[k], s.start, s.stop)
+        yield from tc.iter_given_mattes(entry.mattes[k], s.start, s.stop)
 
     def subtracted(k: int) -> Iterator[np.ndarray]:
         plate = tc.read_clean_plate(entry.clean_plates[k])
@@ -109,7 +111,7 @@ def _frame_mattes(
             yield matting.soft_matte(image, plate, method=options.matting_method)
 
     make = given if source == "given" else subtracted
-    return [make(k) for k in range(1, num_cameras + 1)]
+    return [make(k) for k in cams]
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -118,14 +120,15 @@ def _frame_mattes(
 _REQUIRED_STREAMS = ("gt_pos", "gt_ori", "imu", "calib_imu_bone", "calib_imu_ref")
 
 
-def _check_inputs_present(entry: tc.SequenceEntry) -> None:
-    """FormatError naming the first expected file (canonical name) the sequence lacks."""
-    canonical = tc.sequence_paths(".", entry.subject, entry.sequence, NUM_CAMERAS)  # names only
+def _check_inputs_present(entry: tc.SequenceEntry, cams: Sequence[int]) -> None:
+    """FormatError naming the first expected file (canonical name) the sequence lacks, of its
+    text streams and the videos of cameras ``cams`` (1-based)."""
+    canonical = tc.sequence_paths(".", entry.subject, entry.sequence, max(cams))  # names only
     for stream in _REQUIRED_STREAMS:
         if stream not in entry.files:
             path = entry.directory / getattr(canonical, stream).name
             raise tc.FormatError(path, None, f"file not found (stream {stream!r})")
-    for k in range(1, NUM_CAMERAS + 1):
+    for k in cams:
         if k not in entry.videos:
             path = entry.directory / canonical.videos[k - 1].name
             raise tc.FormatError(path, None, f"file not found (video of camera {k})")
@@ -169,12 +172,30 @@ def _read_motion(
 def search_box(
     cams: Sequence[cameras_lib.Camera], y_range_m: tuple[float, float], shrink: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) (3,) metres of the box where the performer is looked for: horizontally the middle
-    ``shrink`` of the box spanned by the camera centres (the capture area lies inside the ring of
-    cameras), vertically ``y_range_m`` (the Vicon world has +y up and the floor at y = 0)."""
+    """(lo, hi) (3,) metres of the box where the performer is looked for; vertically
+    ``y_range_m`` (the Vicon world has +y up and the floor at y = 0).
+
+    Horizontally it is centred where the cameras look: the point nearest, in least squares, to
+    every optical axis seen from above (the capture area, whether the cameras surround it or
+    stand on one side of it), and reaches ``shrink`` of the median camera distance from it (the
+    middle half of a ring of cameras). Cameras whose axes are near parallel have no such point:
+    then the box is the middle ``shrink`` of the box spanned by the camera centres.
+    """
     centres = np.stack([np.asarray(cameras_lib.camera_centre(c), np.float64) for c in cams])
-    mid = (centres.max(0) + centres.min(0)) / 2
-    half = shrink * (centres.max(0) - centres.min(0)) / 2
+    axes = np.stack([np.asarray(c.R, np.float64)[2] for c in cams])  # optical axis, world
+    ground, look = centres[:, [0, 2]], axes[:, [0, 2]]
+    norms = np.linalg.norm(look, axis=1)
+    look = look[norms > 1e-6] / norms[norms > 1e-6, None]
+    normal = np.eye(2)[None] - look[:, :, None] * look[:, None, :]  # projects off each axis
+    A = normal.sum(0)
+    if len(look) >= 2 and np.linalg.eigvalsh(A)[0] > 0.1 * len(look):
+        middle = np.linalg.solve(A, np.einsum("cij,cj->i", normal, ground[norms > 1e-6]))
+        reach = shrink * np.median(np.linalg.norm(ground - middle, axis=1))
+        mid = np.array([middle[0], 0.0, middle[1]])
+        half = np.array([reach, 0.0, reach])
+    else:
+        mid = (centres.max(0) + centres.min(0)) / 2
+        half = shrink * (centres.max(0) - centres.min(0)) / 2
     lo = np.array([mid[0] - half[0], y_range_m[0], mid[2] - half[2]], np.float32)
     hi = np.array([mid[0] + half[0], y_range_m[1], mid[2] + half[2]], np.float32)
     return lo, hi
@@ -288,24 +309,24 @@ def build_sequence(
     naming the file when a scratch file cannot be written (a full disk), ValueError naming the
     sequence when no frame shows a performer; ``out_dir`` is removed on any failure.
     """
-    cams = read_rig(calibration)
-    _check_inputs_present(entry)
-    source, matte_lengths = _matte_streams(entry, options, NUM_CAMERAS)
-    lengths, alignment = _align(entry, matte_lengths, options.align_policy)
+    numbers, cams = read_rig(calibration, options)
+    _check_inputs_present(entry, numbers)
+    source, matte_lengths = _matte_streams(entry, options, numbers)
+    lengths, alignment = _align(entry, numbers, matte_lengths, options.align_policy)
     T = alignment.num_frames
 
     per_frame, constants = _read_motion(entry, alignment.slices)
     H, W = int(cams[0].height), int(cams[0].width)
     hw = matte_size(H, W, options.matte_width)
     scaled = [cameras_lib.scale_image(c, hw[1] / W, hw[0] / H) for c in cams]
-    constants |= _sequence_constants(skeleton, cams, scaled, options)
+    constants |= _sequence_constants(skeleton, numbers, cams, scaled, options)
     rig = cameras_lib.stack_cameras(scaled)
 
     out_dir.mkdir()  # in an existing scratch space; never exists: each sequence is built once
     try:  # nothing half-built stays behind
         for key, value in per_frame.items():
             scratch.save_array(out_dir / f"{key}.npy", value)
-        streams_in = _frame_mattes(entry, source, options, alignment.slices, NUM_CAMERAS)
+        streams_in = _frame_mattes(entry, source, options, alignment.slices, numbers)
         box = search_box(cams, options.search_y_m)
         missing_centres = _write_frames(streams_in, rig, box, options, T, hw, out_dir, progress)
         check_performer_found(sequence_label(entry), missing_centres, T, options)
@@ -320,30 +341,54 @@ def build_sequence(
         "stream_frames": dict(lengths),
         "align_policy": alignment.policy,
         "dropped_frames": dict(alignment.dropped),
-        "mattes": source if source == "given" else f"clean_plate:{options.matting_method}",
+        **_matte_report(entry, source, options, numbers),
         "skeleton": skeleton.source,
         "frames_without_performer": missing_centres,
     }
     return BuiltSequence(entry.subject, entry.sequence, T, out_dir, constants, report)
 
 
-def read_rig(calibration: Path) -> list[cameras_lib.Camera]:
-    """The capture's cameras from ``calibration.cal``; FormatError unless there are 8 of them."""
+def _matte_report(
+    entry: tc.SequenceEntry, source: str, options: BuildOptions, cams: Sequence[int]
+) -> dict[str, Any]:
+    """Where the sequence's mattes came from, for the metadata: ``mattes`` 'given:<form>' (the
+    forms of ``tc.MATTE_FORMATS`` its cameras used) or 'clean_plate:<method>', and per camera
+    the file that was read (relative to the capture root): ``matte_files`` or ``clean_plates``,
+    the latter showing whether the sequence's own plate or the capture's won."""
+    root = entry.directory.parent.parent
+
+    def relative(path: Path) -> str:
+        return str(Path(path).relative_to(root)) if Path(path).is_relative_to(root) else str(path)
+
+    if source == "given":
+        forms = sorted({tc.matte_format(entry.mattes[k]) for k in cams})
+        return {"mattes": "given:" + "+".join(forms),
+                "matte_files": {f"cam{k}": relative(entry.mattes[k]) for k in cams}}
+    return {"mattes": f"clean_plate:{options.matting_method}",
+            "clean_plates": {f"cam{k}": relative(entry.clean_plates[k]) for k in cams}}
+
+
+def read_rig(
+    calibration: Path, options: BuildOptions
+) -> tuple[tuple[int, ...], list[cameras_lib.Camera]]:
+    """The numbers (1-based) and cameras, from ``calibration.cal``, of ``options.cameras`` (every
+    camera of the calibration by default); FormatError naming the calibration's header line
+    when it lacks one of them."""
     cams = tc.read_calibration(calibration)
-    if len(cams) != NUM_CAMERAS:
-        raise tc.FormatError(
-            calibration, 1, f"expected {NUM_CAMERAS} cameras (TotalCapture's rig), got {len(cams)}"
-        )
-    return cams
+    try:
+        numbers = options.camera_numbers(len(cams))
+    except ValueError as e:
+        raise tc.FormatError(calibration, 1, str(e)) from e
+    return numbers, [cams[k - 1] for k in numbers]
 
 
 def _align(
-    entry: tc.SequenceEntry, matte_lengths: Mapping[str, int], policy: str
+    entry: tc.SequenceEntry, cams: Sequence[int], matte_lengths: Mapping[str, int], policy: str
 ) -> tuple[dict[str, int], tc.Alignment]:
-    """The frame counts of the streams a build reads (ground truth, IMUs, videos, and the given
-    mattes in ``matte_lengths``) and their ``align_streams`` under ``policy``; FormatError when
-    no frame is left."""
-    streams = ("gt_pos", "gt_ori", "imu", *(f"cam{k}" for k in range(1, NUM_CAMERAS + 1)))
+    """The frame counts of the streams a build reads (ground truth, IMUs, the videos of cameras
+    ``cams``, and the given mattes in ``matte_lengths``) and their ``align_streams`` under
+    ``policy``; FormatError when no frame is left."""
+    streams = ("gt_pos", "gt_ori", "imu", *(f"cam{k}" for k in cams))
     lengths = {s: int(entry.frame_counts[s]) for s in streams} | matte_lengths
     alignment = tc.align_streams(lengths, policy, label=sequence_label(entry))
     if alignment.num_frames == 0:
@@ -353,6 +398,7 @@ def _align(
 
 def _sequence_constants(
     skeleton: SubjectSkeleton,
+    numbers: Sequence[int],
     cams: Sequence[cameras_lib.Camera],
     scaled: Sequence[cameras_lib.Camera],
     options: BuildOptions,
@@ -361,7 +407,7 @@ def _sequence_constants(
     the camera keys and the volume's extent and voxel size."""
     constants = {"bone_offsets": np.asarray(skeleton.offsets, np.float32)}
     # The mattes output carries cameras for the matte pixel grid it stores; pvh the video's grid.
-    constants |= camera_arrays(scaled if options.output == "mattes" else cams)
+    constants |= camera_arrays(scaled if options.output == "mattes" else cams, numbers)
     constants["volume_extent"] = np.float32(options.extent_m)
     constants["volume_voxel_size"] = np.float32(options.voxel_size_m)
     return constants
@@ -384,7 +430,7 @@ def _write_frames(
         g = options.grid_size
         name, shape = "volume.npy", (T, g, g, g)
     else:
-        name, shape = "mattes.npy", (T, NUM_CAMERAS, *hw)
+        name, shape = "mattes.npy", (T, len(streams_in), *hw)
     # Ordinary writes, not a memory map: a full disk is an OSError naming the file, not SIGBUS.
     with (
         scratch.ArrayWriter(out_dir / "volume_centre.npy", np.float32, (T, 3)) as centre_T,
@@ -411,7 +457,7 @@ def _write_chunks(
     # Every chunk has the same number of frame sets (the last padded with empty mattes), so the
     # jitted PVH compiles once per sequence shape, not once more for the remainder.
     chunk_frames = min(options.chunk_frames, T)
-    chunk = np.zeros((chunk_frames, NUM_CAMERAS, *hw), np.uint8)
+    chunk = np.zeros((chunk_frames, len(streams_in), *hw), np.uint8)
     for start in range(0, T, chunk_frames):
         B = min(chunk_frames, T - start)
         chunk[B:] = 0

@@ -40,7 +40,7 @@ MANUAL_DOWNLOAD_INSTRUCTIONS = """\
 TotalCapture is licensed for research and cannot be downloaded automatically. Request it at
 https://cvssp.org/data/totalcapture/ and unpack it so that `manual_dir` is the capture root:
 
-  <manual_dir>/calibration.cal                               the 8 cameras
+  <manual_dir>/calibration.cal                               the cameras (TotalCapture: 8)
   <manual_dir>/s1/walking2/TC_S1_walking2_cam1.mp4 ... _cam8.mp4   videos (one per camera)
   <manual_dir>/s1/walking2/gt_skel_gbl_pos.txt               Vicon joint positions (inches)
   <manual_dir>/s1/walking2/gt_skel_gbl_ori.txt               Vicon joint orientations (xyzw)
@@ -51,9 +51,14 @@ https://cvssp.org/data/totalcapture/ and unpack it so that `manual_dir` is the c
   (letter case of directory and file names does not matter; absent sequences are skipped).
 
 Mattes, one of:
-  <manual_dir>/sN/<seq>/mattes/TC_SN_<seq>_camK_matte.mp4    the sequence's own soft mattes
+  <manual_dir>/sN/<seq>/mattes/TC_SN_<seq>_camK_matte.mp4    the sequence's own mattes: a grey
+  <manual_dir>/sN/<seq>/mattes/camK/000000.png ...           video, PNG frames, or an .npz of
+  <manual_dir>/sN/<seq>/mattes/camK.npz                      (frames, H, W) uint8 or bool
   <manual_dir>/sN/<seq>/clean_plates/camK.png                a clean plate per camera for the
   <manual_dir>/clean_plates/camK.png                         sequence, else for the whole capture
+Given mattes are used where a sequence has them for every camera built (matte_source 'auto');
+else background subtraction against the clean plates, the sequence's own winning over the
+capture's. The metadata records per sequence which (builder.info.metadata["sequences"]).
 The IMU AuxFields files (<Seq>_Xsens_AuxFields.sensors) may be present and are not used.
 """
 
@@ -69,7 +74,9 @@ def _features(options: BuildOptions) -> tfds.features.FeaturesDict:
     """Every array as a ``Tensor`` feature (Image/Video would need TensorFlow to decode); the
     volume and mattes are mostly zeros, so zlib shrinks them several times over."""
     features: dict[str, tfds.features.FeatureConnector] = {"sequence": tfds.features.Text()}
-    for key, (shape, dtype) in protocol.example_spec(options.output, options.grid_size).items():
+    num_cameras = None if options.cameras is None else len(options.cameras)
+    spec = protocol.example_spec(options.output, options.grid_size, num_cameras)
+    for key, (shape, dtype) in spec.items():
         compress = key in ("volume", "mattes")
         features[key] = tfds.features.Tensor(
             shape=shape,
@@ -88,18 +95,43 @@ class Builder(tfds.core.GeneratorBasedBuilder):
       **kwargs: as ``tfds.core.GeneratorBasedBuilder`` (data_dir, config, ...).
     """
 
-    VERSION = tfds.core.Version("1.0.0")
-    RELEASE_NOTES = {"1.0.0": "Initial release: configs pvh and mattes, the paper's splits."}
+    VERSION = tfds.core.Version("1.1.0")
+    RELEASE_NOTES = {
+        "1.0.0": "Initial release: configs pvh and mattes, the paper's splits.",
+        "1.1.0": "Any number of cameras (the calibration's); camera subsets as configs "
+        "(pvh_cams1357, pvh_cams2468); the paper's sampling (pvh_paper); given mattes as PNG "
+        "frames or .npz; the example's camera_numbers.",
+    }
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
         TotalCaptureConfig(
             name="pvh",
-            description="Per frame a 30³ PVH volume (uint8 ×255) on a 2.4 m cube at the performer.",
+            description="Per frame a 30³ PVH volume (uint8 ×255) on a 2.4 m cube at the "
+            "performer, from all the capture's cameras.",
             options=BuildOptions(output="pvh"),
         ),
         TotalCaptureConfig(
+            name="pvh_cams1357",
+            description="As pvh, from cameras 1, 3, 5, 7 only: the training and seen-camera "
+            "views of Remelli et al. (CVPR 2020).",
+            options=BuildOptions(output="pvh", cameras=(1, 3, 5, 7)),
+        ),
+        TotalCaptureConfig(
+            name="pvh_cams2468",
+            description="As pvh, from cameras 2, 4, 6, 8 only: the unseen-camera views of "
+            "Remelli et al. (CVPR 2020).",
+            options=BuildOptions(output="pvh", cameras=(2, 4, 6, 8)),
+        ),
+        TotalCaptureConfig(
+            name="pvh_paper",
+            description="As pvh, sampled as the paper's §3.1: 1 cm voxels from full-resolution "
+            "mattes (pvh: 2 cm voxels from mattes at most 240 pixels wide).",
+            options=BuildOptions(output="pvh", pvh_voxel_m=0.01, matte_width=None),
+        ),
+        TotalCaptureConfig(
             name="mattes",
-            description="Per frame the 8 soft mattes (uint8 ×255), 240 pixels wide at most.",
+            description="Per frame the soft mattes of all the capture's cameras (uint8 ×255), "
+            "240 pixels wide at most.",
             options=BuildOptions(output="mattes"),
         ),
     ]
@@ -158,7 +190,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             num_workers=self._num_workers,
         )
         self._skipped = skipped
-        self.info.metadata.update(metadata.options_metadata(self.options))
+        numbers = self.options.camera_numbers(index.num_cameras)  # read_rig checked it
+        self.info.metadata.update(
+            metadata.options_metadata(self.options, numbers, index.num_cameras)
+        )
         return {split: self._generate_examples(split, members[split]) for split in members}
 
     def _generate_examples(self, split: str, entries: list[tc.SequenceEntry]):

@@ -3,8 +3,8 @@
 A TotalCapture build runs for hours; a file it cannot read, found at the last sequence, would
 waste them. ``validate_build`` reads what ``sequence.build_sequence`` and
 ``skeletons.subject_skeletons`` read, cheaply: ``calibration.cal`` and the text streams are parsed
-in full (they are small), each video and matte video is opened for its frame count and its first
-frame only, and each clean plate is decoded. It reports every problem at once, each naming the
+in full (they are small), each video and each camera's given mattes are opened for their frame
+count and their first frame only, and each clean plate is decoded. It reports every problem at once, each naming the
 file (and, for text files, the line), in one ``InvalidCaptureError``.
 
 Beyond what the readers check, each video's, matte video's and clean plate's image size must be
@@ -25,7 +25,7 @@ from data_pipelines.total_capture.sequence import read_rig
 from data_pipelines.total_capture.skeletons import CALIBRATION_SEQUENCES
 from tcjax.cameras import Camera
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import NUM_CAMERAS, sequence_label
+from tcjax.protocol import sequence_label
 
 MAX_LISTED = 20
 """Problems spelled out in the error; the rest are counted."""
@@ -48,7 +48,7 @@ def validate_build(
     if index.calibration is None:
         raise InvalidCaptureError(f"{tc.calibration_path(index.root)}: file not found")
     try:
-        cams = read_rig(index.calibration)
+        numbers, cams = read_rig(index.calibration, options)
     except tc.FormatError as e:
         raise InvalidCaptureError(str(e)) from e
     problems: list[str] = []
@@ -58,7 +58,7 @@ def validate_build(
             problems += _attempt(entry, checked, entry.files[stream], _text_check(entry, stream))
     unique = {sequence_label(e): e for e in entries}  # a sequence in several splits once
     for entry in unique.values():
-        problems += _check_sequence(entry, cams, index.calibration, options, checked)
+        problems += _check_sequence(entry, numbers, cams, index.calibration, options, checked)
     if problems:
         raise InvalidCaptureError(_summary(index.root, problems))
 
@@ -139,14 +139,16 @@ def _text_check(entry: tc.SequenceEntry, stream: str) -> Callable[[Path], None]:
 
 def _check_sequence(
     entry: tc.SequenceEntry,
+    numbers: Sequence[int],
     cams: Sequence[Camera],
     calibration: Path,
     options: BuildOptions,
     checked: dict[Path, str | None],
 ) -> list[str]:
-    """The problems of every file one sequence's build reads (module docstring)."""
+    """The problems of every file one sequence's build reads (module docstring), for cameras
+    ``numbers`` (1-based) with calibrations ``cams``."""
     label = sequence_label(entry)
-    canonical = tc.sequence_paths(".", entry.subject, entry.sequence, NUM_CAMERAS)  # names only
+    canonical = tc.sequence_paths(".", entry.subject, entry.sequence, max(numbers))  # names only
     problems = []
     for stream in _REQUIRED_STREAMS:
         if stream not in entry.files:
@@ -154,20 +156,20 @@ def _check_sequence(
             problems.append(f"{label}: {path}: file not found (stream {stream!r})")
         else:
             problems += _attempt(entry, checked, entry.files[stream], _text_check(entry, stream))
-    source = _matte_source(entry, options)
-    for k, cam in enumerate(cams, start=1):
+    source = _matte_source(entry, numbers, options)
+    for k, cam in zip(numbers, cams, strict=True):
         size = _CalibratedSize(calibration, k, cam)
         if k not in entry.videos:
             path = entry.directory / canonical.videos[k - 1].name
             problems.append(f"{label}: {path}: file not found (video of camera {k})")
         else:
-            problems += _attempt(entry, checked, entry.videos[k], size.video_check("video"))
+            problems += _attempt(entry, checked, entry.videos[k], size.video_check)
         if source == "given":
             if k not in entry.mattes:
                 path = entry.directory / "mattes" / canonical.mattes[k - 1].name
                 problems.append(f"{label}: {path}: file not found (matte_source='given')")
             else:
-                problems += _attempt(entry, checked, entry.mattes[k], size.video_check("matte"))
+                problems += _attempt(entry, checked, entry.mattes[k], size.matte_check)
         elif k not in entry.clean_plates:
             path = entry.directory / "clean_plates" / f"cam{k}.png"
             problems.append(
@@ -179,9 +181,9 @@ def _check_sequence(
     return problems
 
 
-def _matte_source(entry: tc.SequenceEntry, options: BuildOptions) -> str:
+def _matte_source(entry: tc.SequenceEntry, numbers: Sequence[int], options: BuildOptions) -> str:
     """'given' or 'clean_plate', as ``sequence.build_sequence`` chooses under ``options``."""
-    has_given = all(k in entry.mattes for k in range(1, NUM_CAMERAS + 1))
+    has_given = all(k in entry.mattes for k in numbers)
     if options.matte_source == "given" or (options.matte_source == "auto" and has_given):
         return "given"
     return "clean_plate"
@@ -206,19 +208,24 @@ class _CalibratedSize:
             f"camera {self.k}'s image bounds in the calibration",
         )  # fmt: skip
 
-    def video_check(self, kind: str) -> Callable[[Path], None]:
-        """A check of a video ('video') or matte video ('matte'): it opens, claims at least one
-        frame, decodes its first frame, and that frame has the calibrated size."""
-        what = "video" if kind == "video" else "matte video"
+    def video_check(self, path: Path) -> None:
+        """The video opens, claims at least one frame, decodes its first frame, and that frame
+        has the calibrated size."""
+        if tc.video_frame_count(path) < 1:
+            raise tc.FormatError(path, None, "the container holds no frames")
+        first = tc.read_video(path, 0, 1)[0]  # decodes that frame only
+        if first.shape[:2] != self.hw:
+            raise self.mismatch(path, "video", first.shape[:2])
 
-        def check(path: Path) -> None:
-            if tc.video_frame_count(path) < 1:
-                raise tc.FormatError(path, None, "the container holds no frames")
-            first = tc.read_video(path, 0, 1)[0]  # decodes that frame only
-            if first.shape[:2] != self.hw:
-                raise self.mismatch(path, what, first.shape[:2])
-
-        return check
+    def matte_check(self, path: Path) -> None:
+        """Given mattes (any form of ``tc.MATTE_FORMATS``): at least one frame, the first one
+        decodes and has the calibrated size."""
+        if tc.matte_frame_count(path) < 1:
+            raise tc.FormatError(path, None, "the given mattes hold no frames")
+        first = next(tc.iter_given_mattes(path, 0, 1))
+        if first.shape[:2] != self.hw:
+            raise self.mismatch(path, "matte video" if tc.matte_format(path) == "mp4"
+                                else "given matte", first.shape[:2])
 
     def plate_check(self, path: Path) -> None:
         """The clean plate decodes and has the calibrated size."""

@@ -12,6 +12,7 @@ Modules (import the names from this package; the split is for reading):
   vicon        gt_skel_gbl_pos.txt (inches) and gt_skel_gbl_ori.txt (xyzw)
   xsens        the .sensors streams (wxyz) and the calib_imu_bone/ref files (xyzw)
   video        camera videos, matte videos, clean plates
+  mattes       given mattes in any of their forms (matte video, PNG frames, .npz)
   layout       canonical paths (sequence_paths) and the index of a capture (index_capture)
   align        cutting streams of different lengths to one (align_streams)
 
@@ -40,6 +41,12 @@ from tcjax.formats.totalcapture.layout import (
     clean_plate_path,
     index_capture,
     sequence_paths,
+)
+from tcjax.formats.totalcapture.mattes import (
+    MATTE_FORMATS,
+    iter_given_mattes,
+    matte_format,
+    matte_frame_count,
 )
 from tcjax.formats.totalcapture.text import QUAT_EXACT_EPS, QUAT_NORM_TOLERANCE
 from tcjax.formats.totalcapture.vicon import (
@@ -86,6 +93,7 @@ __all__ = [
     "TEXT_STREAMS",
     "VICON_JOINTS",
     "XSENS_SITES",
+    "MATTE_FORMATS",
     "Alignment",
     "CaptureIndex",
     "FormatError",
@@ -101,8 +109,11 @@ __all__ = [
     "calibration_path",
     "clean_plate_path",
     "index_capture",
+    "iter_given_mattes",
     "iter_matte_frames",
     "iter_video_frames",
+    "matte_format",
+    "matte_frame_count",
     "read_calibration",
     "read_clean_plate",
     "read_imu_calibration",

@@ -10,9 +10,15 @@ Layout of a capture (docs/totalcapture.md; mattes and clean plates are our own a
     <root>/sN/<seq>/sN_<seq>_calib_imu_bone.txt       quaternions xyzw
     <root>/sN/<seq>/sN_<seq>_calib_imu_ref.txt        quaternions xyzw
     <root>/sN/<seq>/TC_SN_<seq>_camK.mp4              K = 1..num_cameras
-    <root>/sN/<seq>/mattes/TC_SN_<seq>_camK_matte.mp4 optional (our layout): soft mattes, grey video
+    <root>/sN/<seq>/mattes/TC_SN_<seq>_camK_matte.mp4 optional (our layout): given mattes, a grey
+    <root>/sN/<seq>/mattes/camK/<frame>.png           video, PNG frames or an .npz of (frames,
+    <root>/sN/<seq>/mattes/camK.npz                   H, W) uint8 (one form per camera; mattes.py)
     <root>/sN/<seq>/clean_plates/camK.png             optional (our layout): per-sequence plate ...
     <root>/clean_plates/camK.png                      ... else the capture-wide plate of camera K
+
+Clean plates are looked for per camera, the more specific first: the sequence's own
+``clean_plates/camK.png`` (the background or exposure changed between takes), else the capture's.
+``SequenceEntry.clean_plates`` holds the one that wins.
 
 Whether the real download ships mattes or clean plates is unsure, so both are optional everywhere.
 Reading is tolerant of letter case in every directory and file name (``S1/`` or ``s1/``,
@@ -29,6 +35,7 @@ from pathlib import Path
 
 from tcjax.formats.totalcapture.calibration import read_num_cameras
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
+from tcjax.formats.totalcapture.mattes import matte_frame_count
 from tcjax.formats.totalcapture.text import header_ints
 from tcjax.formats.totalcapture.video import video_frame_count
 from tcjax.formats.totalcapture.xsens import SENSOR_HEADER
@@ -99,6 +106,8 @@ _SUFFIX_NAMES = {
 _SUBJECT_RE = re.compile(r"^s(\d+)$", re.IGNORECASE)
 _VIDEO_RE = re.compile(r"^tc_s\d+_.+_cam(\d+)\.mp4$", re.IGNORECASE)
 _MATTE_RE = re.compile(r"^tc_s\d+_.+_cam(\d+)_matte\.mp4$", re.IGNORECASE)
+_MATTE_NPZ_RE = re.compile(r"^cam(\d+)\.npz$", re.IGNORECASE)
+_MATTE_DIR_RE = re.compile(r"^cam(\d+)$", re.IGNORECASE)
 _PLATE_RE = re.compile(r"^cam(\d+)\.png$", re.IGNORECASE)
 
 
@@ -110,8 +119,9 @@ class SequenceEntry:
       subject: 1-based subject number; sequence: lower-case name, e.g. 'walking2'.
       directory: the sequence's directory, as spelled on disk.
       files: stream → path for the text files present (keys from ``TEXT_STREAMS``).
-      videos, mattes, clean_plates: camera (1-based) → path, for those present. ``clean_plates``
-        already resolves the per-sequence plate, else the capture-wide one.
+      videos, mattes, clean_plates: camera (1-based) → path, for those present. ``mattes``: the
+        given mattes (a matte video, a directory of PNG frames, or an .npz; ``mattes.py``).
+        ``clean_plates`` already resolves the per-sequence plate, else the capture-wide one.
       frame_counts: stream → frames, for 'gt_pos', 'gt_ori', 'imu', 'imu_aux', 'camK', 'matte_camK'
         present; counted from line counts and container headers, nothing parsed or decoded.
     """
@@ -209,6 +219,24 @@ def _camera_files(directory: Path | None, pattern: re.Pattern) -> dict[int, Path
     return dict(sorted(found.items()))
 
 
+def _matte_files(directory: Path | None) -> dict[int, Path]:
+    """Camera → its given mattes in ``directory`` (a sequence's ``mattes/``), in any of the three
+    forms; FormatError when one camera has two."""
+    if directory is None or not directory.is_dir():
+        return {}
+    found: dict[int, Path] = {}
+    for key, child in _children_by_lower_name(directory).items():
+        m = ((_MATTE_RE.match(key) or _MATTE_NPZ_RE.match(key)) if child.is_file()
+             else _MATTE_DIR_RE.match(key) if child.is_dir() else None)
+        if m:
+            cam = int(m.group(1))
+            if cam in found:
+                raise FormatError(child, None, f"camera {cam}'s mattes are also in "
+                                  f"{found[cam].name!r}: keep one form per camera")
+            found[cam] = child
+    return dict(sorted(found.items()))
+
+
 def _index_sequence(
     subject: int, directory: Path, root_plates: Mapping[int, Path]
 ) -> SequenceEntry | None:
@@ -228,7 +256,7 @@ def _index_sequence(
     videos = _camera_files(directory, _VIDEO_RE)
     if not files and not videos:
         return None
-    mattes = _camera_files(children.get("mattes"), _MATTE_RE)
+    mattes = _matte_files(children.get("mattes"))
     plates = {**root_plates, **_camera_files(children.get("clean_plates"), _PLATE_RE)}
     counts: dict[str, int] = {}
     for stream in ("gt_pos", "gt_ori"):
@@ -238,7 +266,7 @@ def _index_sequence(
         if stream in files:
             counts[stream] = _count_sensor_frames(files[stream])
     counts.update({f"cam{k}": video_frame_count(p) for k, p in videos.items()})
-    counts.update({f"matte_cam{k}": video_frame_count(p) for k, p in mattes.items()})
+    counts.update({f"matte_cam{k}": matte_frame_count(p) for k, p in mattes.items()})
     return SequenceEntry(
         subject=subject,
         sequence=directory.name.lower(),
@@ -251,13 +279,44 @@ def _index_sequence(
     )
 
 
+def _check_cameras(calib: Path, num_cameras: int, entries: list[SequenceEntry]) -> None:
+    """FormatError naming the calibration's header line when a video or matte is of a camera
+    beyond its count, or when a sequence with videos lacks the video of a calibrated camera
+    (every missing one named). A sequence without any video (ground truth and IMUs only) is
+    indexed: it cannot be built into PVH examples, and the build says so."""
+    for entry in entries:
+        for cams in (entry.videos, entry.mattes):
+            beyond = [k for k in cams if k > num_cameras]
+            if beyond:
+                raise FormatError(
+                    calib, 1,
+                    f"header says {num_cameras} cameras, but {cams[beyond[0]]} is camera "
+                    f"{beyond[0]}",
+                )  # fmt: skip
+    missing = []
+    for entry in entries:
+        if not entry.videos:
+            continue
+        canonical = sequence_paths(entry.directory.parent.parent, entry.subject, entry.sequence,
+                                   num_cameras)  # fmt: skip
+        missing += [f"{entry.directory / canonical.videos[k - 1].name} (camera {k})"
+                    for k in range(1, num_cameras + 1) if k not in entry.videos]  # fmt: skip
+    if missing:
+        raise FormatError(
+            calib, 1,
+            f"header says {num_cameras} cameras, but {len(missing)} video(s) of them are "
+            "missing: " + ", ".join(missing),
+        )  # fmt: skip
+
+
 def index_capture(root: PathLike) -> CaptureIndex:
     """Finds the subjects and sequences under ``root`` with their files and frame counts.
 
     A sequence is any directory ``sN/<name>`` holding at least one known file or video. Missing
     streams are simply absent from the entry (``SequenceEntry.path`` raises when one is needed).
-    If ``calibration.cal`` is present it is parsed, and a video of a camera beyond its count raises
-    FormatError naming the calibration's header line.
+    If ``calibration.cal`` is present its header is read, and a video of a camera beyond its
+    count, or a sequence with videos but not one for every camera, raises FormatError naming the
+    calibration's header line and every missing video.
     """
     root = Path(root)
     if not root.is_dir():
@@ -277,16 +336,7 @@ def index_capture(root: PathLike) -> CaptureIndex:
                 if entry is not None:
                     entries.append(entry)
     if num_cameras is not None:
-        for entry in entries:
-            for cams in (entry.videos, entry.mattes):
-                beyond = [k for k in cams if k > num_cameras]
-                if beyond:
-                    raise FormatError(
-                        calib,
-                        1,
-                        f"header says {num_cameras} cameras, but {cams[beyond[0]]} is camera "
-                        f"{beyond[0]}",
-                    )
+        _check_cameras(calib, num_cameras, entries)
     entries.sort(key=lambda e: (e.subject, e.sequence))
     logger.info(
         "indexed %s: %d sequences of subjects %s",
