@@ -4,8 +4,8 @@ A TotalCapture build runs for hours; a file it cannot read, found at the last se
 waste them. ``validate_build`` reads what ``sequence.build_sequence`` and
 ``skeletons.subject_skeletons`` read, cheaply: ``calibration.cal`` and the text streams are parsed
 in full (they are small), each video and each camera's given mattes are opened for their frame
-count and their first frame only, and each clean plate is decoded. It reports every problem at once, each naming the
-file (and, for text files, the line), in one ``InvalidCaptureError``.
+count and their first frame only, and each clean plate is decoded. It reports every problem at
+once, each naming the file (and, for text files, the line), in one ``InvalidCaptureError``.
 
 Beyond what the readers check, each video's, matte video's and clean plate's image size must be
 the calibration's image size for its camera: the build would otherwise resize the mattes to the
