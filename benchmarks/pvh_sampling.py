@@ -65,6 +65,7 @@ def build_all(capture: Path, entries, options, scratch: Path) -> dict[str, np.nd
     calibration = tc.calibration_path(capture)
     subject_skeletons = skeletons.subject_skeletons(tc.index_capture(capture),
                                                     {e.subject for e in entries})
+    scratch.mkdir(parents=True)
     out: dict[str, list] = {"volume": [], "volume_centre": [], "joints": [], "timing": []}
     for i, entry in enumerate(entries):
         start = time.perf_counter()
