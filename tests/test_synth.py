@@ -435,6 +435,8 @@ def test_bad_arguments_are_named(capsys):
     assert "--frames" in capsys.readouterr().err
     assert cli.run([cli.PROGRAM, "--sequences", "rom1"]) == 2
     assert "--out" in capsys.readouterr().err
+    assert cli.run([cli.PROGRAM, "--out", "x", "--cameras", "0"]) == 2
+    assert "--cameras" in capsys.readouterr().err
     cam = make_rig(32, 18, rng=np.random.default_rng(0), num_cameras=1)[0]
     plan = render.RenderPlan(32, 18, (18, 32), (((0,), 8),))
     lighting = photometry.make_lighting(np.random.default_rng(0), np.ones(2), 60.0, 32, 18)

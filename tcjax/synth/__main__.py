@@ -1,7 +1,7 @@
 """Command line: write a synthetic TotalCapture capture.
 
     python -m tcjax.synth --out DIR [--subjects 5] [--frames 1200] [--width 480 --height 270]
-        [--seed 0] [--sequences rom1,walking2,...] [--imu_off magnetic,soft_tissue,...]
+        [--cameras 8] [--seed 0] [--sequences rom1,walking2,...] [--imu_off magnetic,...]
         [--workers 2] [--no-progress]
 
 writes DIR/calibration.cal, DIR/clean_plates/camK.png, DIR/sN/<seq>/... in TotalCapture's layout
@@ -52,6 +52,8 @@ def define_flags(flag_values: flags.FlagValues = flags.FLAGS) -> None:
     flags.DEFINE_integer("frames", DEFAULT_FRAMES, "frames per take", **fv)
     flags.DEFINE_integer("width", 480, "image width, pixels", **fv)
     flags.DEFINE_integer("height", 270, "image height, pixels", **fv)
+    flags.DEFINE_integer("cameras", 8, "cameras on the ring (TotalCapture's rig has 8)",
+                         lower_bound=1, **fv)
     flags.DEFINE_float("fps", 60.0, "frame rate of every stream", **fv)
     flags.DEFINE_integer("seed", 0, "seed of every random choice", **fv)
     flags.DEFINE(_SequencesParser(), "sequences", SEQUENCES,
@@ -76,6 +78,7 @@ def _write(flag_values: flags.FlagValues) -> int:
         frames=flag_values["frames"].value,
         width=flag_values["width"].value,
         height=flag_values["height"].value,
+        num_cameras=flag_values["cameras"].value,
         fps=flag_values["fps"].value,
         seed=flag_values["seed"].value,
         noise=ImuNoise().without(*flag_values["imu_off"].value),
