@@ -22,8 +22,9 @@ DATA       ?= $(or $(shell cat $(DATA_MEMO) 2>/dev/null),$(SYNTH_DIR))
 # One tfds directory per capture: building one never overwrites another.
 TFDS_DIR   ?= data/tfds/$(notdir $(abspath $(DATA)))
 # The builder configs `make dataset` builds (comma-separated): pvh (every camera), pvh_cams1357,
-# pvh_cams2468 (camera subsets), mattes.
-DATASET_CONFIGS ?= pvh
+# pvh_cams2468 (camera subsets), pvh_paper (§3.1's 1 cm voxels from full-resolution mattes, what
+# experiments/paper.py reads), mattes.
+DATASET_CONFIGS ?= $(if $(filter paper,$(EXPERIMENT)),pvh_paper,pvh)
 CONFIG     ?= experiments/demo.py
 EXPERIMENT := $(basename $(notdir $(firstword $(subst :, ,$(CONFIG)))))
 WORKDIR    ?= work/$(EXPERIMENT)

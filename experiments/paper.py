@@ -1,11 +1,19 @@
 """The paper's hyperparameters on the full TotalCapture (Trumble et al., BMVC 2017, §3.2).
 
-Build the dataset first (``make dataset DATA=<TotalCapture root>``, into
-``data/tfds/<root's folder name>``), then on a GPU machine
+Build the dataset first (``make dataset DATA=<TotalCapture root> CONFIG=experiments/paper.py``,
+the builder config ``pvh_paper`` into ``data/tfds/<root's folder name>``), then on a GPU machine
 ``make train CONFIG=experiments/paper.py``, or::
 
+    python -m data_pipelines.total_capture --manual_dir <root> --data_dir data/tfds/TotalCapture \
+        --config pvh_paper
     python -m tcjax.main --config=experiments/paper.py --workdir=work/paper \
         --config.data.data_dir=data/tfds/TotalCapture
+
+The volumes are sampled as §3.1 says, 1 cm voxels from full-resolution mattes (``pvh_paper``),
+not the ``pvh`` config's shortcut (2 cm voxels from mattes 240 pixels wide, for the synthetic
+captures): on 1920×1080 synthetic frames the shortcut leaves 4.5 % of the ground-truth joints
+outside the occupied voxels, the paper's sampling none, for 1.17× the build time
+(``benchmarks/pvh_sampling.py``; README, "The paper's PVH sampling").
 
 From the paper: the ConvNet of Table 1 with 50 % dropout after both max-pools and rotation
 augmentation about the vertical axis; two LSTM layers of 1024 cells, look-back 5, RMSprop at 1e-3;
@@ -33,6 +41,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     stage)."""
     args = parse_arg(arg, convnet_lr=1e-4, runlocal=False)
     config = base_config()
+    config.data.name = "total_capture/pvh_paper"
     config.data.worker_count = 8
     config.pvh.train.update(learning_rate=args.convnet_lr, batch_size=32, eval_batch_size=256,
                             num_steps=150_000, eval_every_steps=5_000, log_every_steps=100)

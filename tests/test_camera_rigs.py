@@ -129,6 +129,19 @@ def test_the_named_camera_configs_are_the_published_protocols():
         assert "Remelli" in configs[name].description
 
 
+def test_the_paper_reads_volumes_sampled_as_the_paper_says():
+    """pvh_paper: §3.1's 1 cm voxels from full-resolution mattes, what experiments/paper.py
+    reads; the pvh config keeps the shortcut the synthetic captures are sized for."""
+    from experiments import paper
+
+    options = {c.name: c.options for c in Builder.BUILDER_CONFIGS}
+    assert (options["pvh_paper"].pvh_voxel_m, options["pvh_paper"].matte_width) == (0.01, None)
+    assert (options["pvh"].pvh_voxel_m, options["pvh"].matte_width) == (0.02, 240)
+    assert sequence.matte_size(1080, 1920, None) == (1080, 1920)
+    assert sequence.matte_size(1080, 1920, 240) == (135, 240)
+    assert paper.get_config().data.name == "total_capture/pvh_paper"
+
+
 def test_a_subsets_volumes_are_the_pvh_of_those_cameras_mattes(tmp_path):
     """Built from cameras 2, 4, 6, 8 alone, the volumes are what tcjax.pvh carves from those four
     cameras' mattes (taken from the mattes output of all eight), and the example's camera
