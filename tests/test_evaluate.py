@@ -301,3 +301,10 @@ def test_frames_cut_at_the_start_are_found(tmp_path, caplog):
     assert (shown.width, shown.height) == (W, H)
     for name in ("fx", "fy", "cx", "cy"):
         np.testing.assert_allclose(getattr(shown, name), getattr(rig, name), rtol=1e-6)
+    # A camera-subset dataset (its examples hold camera 2 alone) draws on camera 2's video.
+    only2 = cameras_from_example(camera_arrays([cams[1]], numbers=(2,)))
+    images, shown, numbers = evaluate.capture_frames(tmp_path / "capture", 4, "walking2", frames,
+                                                     truth[frames], FRAMES, only2, (2,))
+    assert images.shape == (3, 1, H, W, 3) and numbers == [2]
+    np.testing.assert_array_equal(shown.R, only2.R)
+    assert abs(float(np.median(images[0, 0])) - _grey(frames[0] + 2, 1)) < 4
