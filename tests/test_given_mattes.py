@@ -70,9 +70,13 @@ def test_bad_given_mattes_are_named(tmp_path):
     np.savez(tmp_path / "two.npz", a=_mattes(), b=_mattes())
     with pytest.raises(tc.FormatError, match=r"two\.npz: expected one array"):
         tc.matte_frame_count(tmp_path / "two.npz")
+    (tmp_path / "broken.npz").write_bytes(b"not a zip")
+    with pytest.raises(tc.FormatError, match=r"broken\.npz: not a readable \.npz"):
+        tc.matte_frame_count(tmp_path / "broken.npz")
     np.savez(tmp_path / "float.npz", _mattes().astype(np.float32))
     with pytest.raises(tc.FormatError,
-                       match=r"float\.npz: .*uint8 or bool, got \(5, 6, 8\) float32"):
+                       match=r"float\.npz: expected one C-ordered .*uint8 or bool, got "
+                             r"\(5, 6, 8\) float32"):
         tc.matte_frame_count(tmp_path / "float.npz")
     deep = tmp_path / "deep" / "cam1"
     deep.mkdir(parents=True)

@@ -99,7 +99,9 @@ def _npz_header(path: Path) -> tuple[tuple[int, ...], np.dtype]:
     try:
         with zipfile.ZipFile(path) as z, z.open(_npz_member(path)) as f:
             return _read_npy_header(path, f)
-    except (zipfile.BadZipFile, ValueError, OSError) as e:
+    except FormatError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError) as e:  # numpy's header errors: ValueError
         raise FormatError(path, None, f"not a readable .npz: {e}") from e
 
 
