@@ -1,8 +1,8 @@
 """One TotalCapture sequence → scratch arrays on disk → its per-frame examples.
 
 ``build_sequence`` reads one sequence through ``tcjax.formats.totalcapture``, cuts its streams to
-one length (``align_streams``), turns each frame set into C soft mattes (the cameras of
-``BuildOptions.cameras``, default all the calibration has) (the dataset's own, or
+one length (``align_streams``), turns each frame set into C soft mattes, one per camera of
+``BuildOptions.cameras`` (default: all the calibration has); they are the dataset's own, or
 background subtraction against the camera's clean plate with ``tcjax.matting``), downsamples them
 and, for the ``pvh`` output, computes a PVH volume centred on the performer found without ground
 truth (``tcjax.pvh``, jit, batched over frames). Per-frame arrays go to ``.npy`` files in a
@@ -61,13 +61,21 @@ def downsample_matte(matte_HxW: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return np.round(np.clip(matte, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
+def matte_source(entry: tc.SequenceEntry, options: BuildOptions, cams: Sequence[int]) -> str:
+    """'given' or 'clean_plate': where the mattes of cameras ``cams`` (1-based) come from under
+    ``options.matte_source`` ('auto': given where the sequence has them for every camera)."""
+    has_given = all(k in entry.mattes for k in cams)
+    if options.matte_source == "given" or (options.matte_source == "auto" and has_given):
+        return "given"
+    return "clean_plate"
+
+
 def _matte_streams(
     entry: tc.SequenceEntry, options: BuildOptions, cams: Sequence[int]
 ) -> tuple[str, dict[str, int]]:
-    """Where this sequence's mattes come from ('given' or 'clean_plate') for cameras ``cams``
+    """Where this sequence's mattes come from (``matte_source``) for cameras ``cams``
     (1-based) and the extra stream lengths that alignment must respect (the given mattes)."""
-    has_given = all(k in entry.mattes for k in cams)
-    if options.matte_source == "given" or (options.matte_source == "auto" and has_given):
+    if matte_source(entry, options, cams) == "given":
         canonical = tc.sequence_paths(".", entry.subject, entry.sequence, max(cams))
         for k in cams:
             if k not in entry.mattes:
@@ -185,11 +193,12 @@ def search_box(
     axes = np.stack([np.asarray(c.R, np.float64)[2] for c in cams])  # optical axis, world
     ground, look = centres[:, [0, 2]], axes[:, [0, 2]]
     norms = np.linalg.norm(look, axis=1)
-    look = look[norms > 1e-6] / norms[norms > 1e-6, None]
+    tilted = norms > 1e-6  # a camera looking straight down has no horizontal axis
+    look = look[tilted] / norms[tilted, None]
     normal = np.eye(2)[None] - look[:, :, None] * look[:, None, :]  # projects off each axis
     A = normal.sum(0)
     if len(look) >= 2 and np.linalg.eigvalsh(A)[0] > 0.1 * len(look):
-        middle = np.linalg.solve(A, np.einsum("cij,cj->i", normal, ground[norms > 1e-6]))
+        middle = np.linalg.solve(A, np.einsum("cij,cj->i", normal, ground[tilted]))
         reach = shrink * np.median(np.linalg.norm(ground - middle, axis=1))
         mid = np.array([middle[0], 0.0, middle[1]])
         half = np.array([reach, 0.0, reach])

@@ -21,7 +21,7 @@ import numpy as np
 
 from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.pool import SequenceBuildError
-from data_pipelines.total_capture.sequence import read_rig
+from data_pipelines.total_capture.sequence import matte_source, read_rig
 from data_pipelines.total_capture.skeletons import CALIBRATION_SEQUENCES
 from tcjax.cameras import Camera
 from tcjax.formats import totalcapture as tc
@@ -156,7 +156,7 @@ def _check_sequence(
             problems.append(f"{label}: {path}: file not found (stream {stream!r})")
         else:
             problems += _attempt(entry, checked, entry.files[stream], _text_check(entry, stream))
-    source = _matte_source(entry, numbers, options)
+    source = matte_source(entry, options, numbers)
     for k, cam in zip(numbers, cams, strict=True):
         size = _CalibratedSize(calibration, k, cam)
         if k not in entry.videos:
@@ -179,14 +179,6 @@ def _check_sequence(
         else:
             problems += _attempt(entry, checked, entry.clean_plates[k], size.plate_check)
     return problems
-
-
-def _matte_source(entry: tc.SequenceEntry, numbers: Sequence[int], options: BuildOptions) -> str:
-    """'given' or 'clean_plate', as ``sequence.build_sequence`` chooses under ``options``."""
-    has_given = all(k in entry.mattes for k in numbers)
-    if options.matte_source == "given" or (options.matte_source == "auto" and has_given):
-        return "given"
-    return "clean_plate"
 
 
 class _CalibratedSize:
