@@ -7,12 +7,17 @@ the manager keeps the latest (to resume) and the best by that metric (for the ne
 
 Saving is synchronous: the trainer donates the state to the next step right after saving, and a
 finished save is what makes a killed run resumable.
+
+A checkpoint restores only into a state of its own layout (the same arrays under the same
+paths): one saved by code whose state was laid out otherwise is refused with
+:class:`LayoutMismatchError`, naming the paths that differ, before orbax reads any array.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -20,6 +25,39 @@ import orbax.checkpoint as ocp
 from orbax.checkpoint import checkpoint_managers as policies
 
 METRIC = "val_mpjpe_mm"
+
+
+class LayoutMismatchError(ValueError):
+    """A checkpoint's arrays lie under other paths than those of the state to restore into.
+
+    Attributes:
+      directory: the step's checkpoint directory.
+      only_saved, only_expected: the array paths (dotted, e.g. ``opt_state.0.nu.w``) found
+        only in the checkpoint, and only in the state to restore into; sorted.
+    """
+
+    def __init__(self, directory: Path, only_saved: list[str], only_expected: list[str]):
+        self.directory, self.only_saved, self.only_expected = (
+            directory, only_saved, only_expected)
+        super().__init__(
+            f"{directory}: the checkpoint's arrays lie under other paths than this code's state "
+            f"({_listed(only_saved)} only in the checkpoint; {_listed(only_expected)} only in "
+            "this code's)")
+
+
+def _listed(paths: list[str], shown: int = 3) -> str:
+    """At most ``shown`` of ``paths``, and how many more; 'none' for none."""
+    if not paths:
+        return "none"
+    more = f" and {len(paths) - shown} more" if len(paths) > shown else ""
+    return ", ".join(paths[:shown]) + more
+
+
+def array_paths(tree: Any) -> set[str]:
+    """The dotted paths of a pytree's arrays (or their metadata) as orbax stores them: a
+    dataclass or named tuple by field name, a tuple by index; empty nodes have none."""
+    flat = ocp.tree.to_flat_dict(ocp.tree.serialize_tree(tree, keep_empty_nodes=True), sep=".")
+    return {path for path, leaf in flat.items() if leaf is not None}
 
 
 def _metric(metrics: dict[str, float]) -> float:
@@ -42,7 +80,9 @@ class StageCheckpoints:
             preservation_policy=preservation,
             enable_async_checkpointing=False,
         )
-        self.manager = ocp.CheckpointManager(os.path.abspath(directory), options=options)
+        self.directory = Path(os.path.abspath(directory))
+        self.manager = ocp.CheckpointManager(self.directory, options=options,
+                                             item_handlers=ocp.StandardCheckpointHandler())
 
     def latest_step(self) -> int | None:
         return self.manager.latest_step()
@@ -65,8 +105,15 @@ class StageCheckpoints:
 
     def restore(self, step: int, state_like: Any) -> Any:
         """The state saved at ``step``, shaped and sharded like ``state_like`` (concrete arrays
-        or ``jax.ShapeDtypeStruct``s with shardings)."""
+        or ``jax.ShapeDtypeStruct``s with shardings).
+
+        Raises LayoutMismatchError when the checkpoint's arrays lie under other paths.
+        """
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state_like)
+        saved, expected = array_paths(self.manager.item_metadata(step).tree), array_paths(abstract)
+        if saved != expected:
+            raise LayoutMismatchError(self.directory / str(step), sorted(saved - expected),
+                                      sorted(expected - saved))
         return self.manager.restore(step, args=ocp.args.StandardRestore(abstract))
 
     def close(self) -> None:

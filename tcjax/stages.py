@@ -57,8 +57,19 @@ def _optimizer_settings(train_cfg: ml_collections.ConfigDict) -> dict[str, objec
 
 
 def _make_optimizer(settings: ml_collections.FrozenConfigDict) -> optax.GradientTransformation:
-    kwargs = {k: v for k, v in settings.items() if k != "name"}
-    return {"rmsprop": optax.rmsprop, "adam": optax.adam}[settings.name](**kwargs)
+    """The optimiser of :func:`_optimizer_settings`, its learning rate kept in its state
+    (``optax.inject_hyperparams``), where the trainer reads it for the logs.
+
+    Only the learning rate is injected: the other settings stay Python floats, as optax takes
+    them, so every update is the same, bit for bit, as the optimiser's without injection.
+    """
+    factory = {"rmsprop": optax.rmsprop, "adam": optax.adam}[settings.name]
+    fixed = {k: v for k, v in settings.items() if k not in ("name", "learning_rate")}
+
+    def with_learning_rate(learning_rate: float) -> optax.GradientTransformation:
+        return factory(learning_rate=learning_rate, **fixed)
+
+    return optax.inject_hyperparams(with_learning_rate)(learning_rate=settings.learning_rate)
 
 
 def _key(stage: str, section: ml_collections.ConfigDict, num_joints: int, **more: object

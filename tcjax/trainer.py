@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from tcjax import files, metrics
 from tcjax import input as tcinput
-from tcjax.checkpoint import StageCheckpoints
+from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
 
 Batch = Mapping[str, jax.Array]
 # (model, batch, dropout key or None for evaluation) -> joints (B, J, 3).
@@ -153,6 +153,11 @@ class Trainer:
         updates, opt_state = self.task.optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         step_metrics = {"loss": loss, "mpjpe_mm": batch_mpjpe_mm(pred, batch["targets"])}
+        # The rate this update used, where the optimiser keeps it in its state
+        # (optax.inject_hyperparams, as tcjax.stages builds them).
+        learning_rate = optax.tree_utils.tree_get(opt_state, "learning_rate")
+        if learning_rate is not None:
+            step_metrics["learning_rate"] = learning_rate
         return TrainState(state.step + 1, params, rest, opt_state), step_metrics
 
     def _predict(self, state: TrainState, batch: Batch) -> jax.Array:
@@ -343,7 +348,7 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
         state = trainer.init(init_key, init_compiler_options(cfg.fast_init_compile))
     else:
         logger.info("%s: resuming from step %d", task.name, latest)
-        state = checkpoints.restore(latest, abstract_state(trainer))
+        state = restore_state(task.name, trainer, checkpoints, latest)
     step = int(state.step)
     iterator = tcinput.training_batches(
         data.train, data.operations, batch_size=cfg.batch_size,
@@ -397,6 +402,33 @@ def abstract_state(trainer: Trainer) -> TrainState:
                         trainer.state_shape, trainer.state_sharding)
 
 
+_STATE_PARTS = {"step": "step", "params": "parameters", "rest": "other model variables",
+                "opt_state": "optimiser state"}
+"""What each field of :class:`TrainState` holds, as an error message names it."""
+
+
+def restore_state(name: str, trainer: Trainer, checkpoints: StageCheckpoints,
+                  step: int) -> TrainState:
+    """The state the run ``name`` saved at ``step``, restored for ``trainer``.
+
+    Raises ValueError naming the run's directory when the checkpoint's state is laid out
+    otherwise than this code's (one of another version of tcjax): which part changed, and the way
+    out, a fresh run of that stage.
+    """
+    try:
+        return checkpoints.restore(step, abstract_state(trainer))
+    except LayoutMismatchError as e:
+        fields = sorted({path.split(".")[0] for path in e.only_saved + e.only_expected})
+        changed = " and ".join(_STATE_PARTS.get(field, field) for field in fields)
+        run = checkpoints.directory.parent
+        raise ValueError(
+            f"{name}: the checkpoint {e.directory} was saved by another version of tcjax: its "
+            f"{changed} changed layout (as when the optimisers began to keep their learning "
+            f"rate in their state), so the run cannot resume or predict from it. Rerun that "
+            f"stage fresh: delete {run} (rm -r {run}), or choose another --workdir. ({e})"
+        ) from e
+
+
 def best_step(directory: Path) -> int | None:
     """The step of the best checkpoint of the run in ``directory``; None when there is none."""
     if not (directory / "checkpoints").is_dir():
@@ -417,6 +449,6 @@ def load_state(task: Task, directory: Path, mesh: Mesh) -> tuple[Trainer, TrainS
     trainer = trainer_for(task, mesh)
     checkpoints = StageCheckpoints(directory / "checkpoints")
     try:
-        return trainer, checkpoints.restore(step, abstract_state(trainer)), step
+        return trainer, restore_state(task.name, trainer, checkpoints, step), step
     finally:
         checkpoints.close()

@@ -3,6 +3,7 @@ determinism, NaN stop, sharding."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -14,12 +15,13 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from experiments import demo
 from tcjax import files, folds, metrics, pipeline, stages, trainer
 from tcjax import input as tcinput
-from tcjax.checkpoint import StageCheckpoints
+from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
 from tests.fake_capture import FakeCapture
 
 REPO = Path(__file__).resolve().parents[1]
@@ -338,6 +340,37 @@ def test_checkpoints_in_a_relative_directory(tmp_path, monkeypatch):
     np.testing.assert_array_equal(checkpoints.restore(1, state)["w"], state["w"])
     checkpoints.close()
     assert (tmp_path / "work" / "demo" / "pvh" / "checkpoints" / "1").is_dir()
+
+
+def test_a_checkpoint_of_another_tree_is_refused_naming_the_paths(tmp_path):
+    checkpoints = StageCheckpoints(tmp_path / "checkpoints")
+    checkpoints.save(1, {"w": jnp.arange(3.0), "b": jnp.zeros(2)}, 12.5)
+    with pytest.raises(LayoutMismatchError, match=r"checkpoints/1: .*\(w only in the checkpoint; "
+                       r"v only in this code's\)") as caught:
+        checkpoints.restore(1, {"v": jnp.arange(3.0), "b": jnp.zeros(2)})
+    checkpoints.close()
+    assert (caught.value.only_saved, caught.value.only_expected) == (["w"], ["v"])
+
+
+def test_a_run_saved_before_the_optimiser_kept_its_learning_rate_is_refused(tmp_path):
+    # A checkpoint of the plain optax optimiser, as tcjax saved them before stages injected the
+    # learning rate into the optimiser state: neither resumed nor predicted from, and the error
+    # says which run to redo.
+    config = tiny_config()
+    config.fusion.train.num_steps = 4
+    task = stages.fusion_task(config.fusion, 21)
+    plain = dataclasses.replace(task, key=("plain", task.key), optimizer=optax.rmsprop(1e-4))
+    mesh = trainer.make_mesh()
+    run = tmp_path / "fusion"
+    checkpoints = StageCheckpoints(run / "checkpoints")
+    checkpoints.save(2, trainer.trainer_for(plain, mesh).init(jax.random.key(0)), 50.0)
+    checkpoints.close()
+    refused = (rf"fusion: the checkpoint {run}/checkpoints/2 was saved by another version of "
+               rf"tcjax: its optimiser state changed layout .* delete {run} \(rm -r {run}\)")
+    with pytest.raises(ValueError, match=refused):
+        trainer.load_state(task, run, mesh)
+    with pytest.raises(ValueError, match=refused):
+        trainer.fit(task, trainer.Data([], [None]), config.fusion.train, run, (None,) * 3, mesh)
 
 
 def test_batch_size_must_split_over_devices(tmp_path):
