@@ -7,7 +7,7 @@ RUN_STAMP := $(VENV)/.installed-run
 STAMP  := $(VENV)/.installed-dev
 TORCH_VENV ?= .venv-torch
 
-.PHONY: install test lint bench synth dataset train sweep eval demo cameras benchmark
+.PHONY: install test lint bench synth dataset train sweep eval demo cameras benchmark view
 
 # The pipeline's places. DATA is a TotalCapture root: a real download
 # (`make dataset DATA=/path/to/TotalCapture`, remembered in DATA_MEMO, so that the `make train`
@@ -36,7 +36,7 @@ install: $(STAMP)
 # JAX's persistent compilation cache for the pipeline's steps: a rerun after a change (a new
 # config, another dataset) skips the compilations it has seen.
 JAX_CACHE ?= $(CURDIR)/.cache/jax
-synth dataset train sweep eval demo cameras: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
+synth dataset train sweep eval demo cameras view: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
 # dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the
@@ -119,6 +119,20 @@ $(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/scoring.py tcjax/tables.py
 	$(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) --capture=$(DATA) \
 		--config=$(CONFIG) --data_dir=$(TFDS_DIR) $(if $(EVAL_SPLIT),--split=$(EVAL_SPLIT)) \
 		> /dev/null
+
+# The 3-D viewer (tcjax.view, the optional extra .[view]): a Rerun recording of one test
+# sequence of the capture (cameras, videos, mattes, PVH, Vicon skeleton, IMU bone frames) with
+# the trained run's estimates and errors, in $(RESULTS)/view.rrd; `rerun $(RESULTS)/view.rrd`
+# opens it. The sequence is the one tcjax.evaluate's pictures follow unless VIEW_SEQUENCE says
+# (e.g. s1/walking2); VIEW_ARGS adds flags (--frames=0:120, --convention_error=…,
+# --screenshot=view.png).
+VIEW_STAMP := $(VENV)/.installed-view
+$(VIEW_STAMP): $(RUN_STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[view]'
+	touch $@
+view: $(VIEW_STAMP) $(TRAIN_STAMP)
+	$(PY) -m tcjax.view --capture=$(DATA) --workdir=$(WORKDIR) --out=$(RESULTS)/view.rrd \
+		$(if $(VIEW_SEQUENCE),--sequence=$(VIEW_SEQUENCE)) $(VIEW_ARGS)
 
 # Always the synthetic capture and the demo config, whatever DATA and CONFIG say.
 demo:

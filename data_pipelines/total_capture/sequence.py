@@ -61,6 +61,16 @@ def downsample_matte(matte_HxW: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return np.round(np.clip(matte, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
+def working_cameras(
+    cams: Sequence[cameras_lib.Camera], options: BuildOptions
+) -> tuple[tuple[int, int], list[cameras_lib.Camera]]:
+    """The working mattes' (h, w) under ``options.matte_width`` and ``cams`` rescaled to them:
+    the cameras the PVH projects through."""
+    H, W = int(cams[0].height), int(cams[0].width)
+    hw = matte_size(H, W, options.matte_width)
+    return hw, [cameras_lib.scale_image(c, hw[1] / W, hw[0] / H) for c in cams]
+
+
 def matte_source(entry: tc.SequenceEntry, options: BuildOptions, cams: Sequence[int]) -> str:
     """'given' or 'clean_plate': where the mattes of cameras ``cams`` (1-based) come from under
     ``options.matte_source`` ('auto': given where the sequence has them for every camera)."""
@@ -93,7 +103,7 @@ def _matte_streams(
     return "clean_plate", {}
 
 
-def _frame_mattes(
+def frame_mattes(
     entry: tc.SequenceEntry,
     source: str,
     options: BuildOptions,
@@ -142,7 +152,7 @@ def _check_inputs_present(entry: tc.SequenceEntry, cams: Sequence[int]) -> None:
             raise tc.FormatError(path, None, f"file not found (video of camera {k})")
 
 
-def _read_motion(
+def read_motion(
     entry: tc.SequenceEntry, slices: Mapping[str, slice]
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Ground truth and IMU streams cut by the alignment: (per-frame arrays, per-sequence ones)."""
@@ -210,7 +220,7 @@ def search_box(
     return lo, hi
 
 
-def _centres_and_volumes(
+def centres_and_volumes(
     mattes_BxCxhxw: np.ndarray,
     rig: cameras_lib.Camera,
     box: tuple[np.ndarray, np.ndarray],
@@ -277,6 +287,37 @@ def fill_missing_centres(centres_Tx3: np.ndarray, previous_3: np.ndarray) -> np.
 
 
 @dataclasses.dataclass(frozen=True)
+class SequenceInputs:
+    """What one sequence's build reads, found and aligned before any frame is.
+
+    Attributes:
+      numbers: the 1-based numbers of the cameras it uses (``BuildOptions.cameras``).
+      cams: their calibrated cameras, at the videos' resolution.
+      matte_source: 'given' or 'clean_plate' (``matte_source``).
+      lengths: the frame count of every stream read, before alignment.
+      alignment: how those streams are cut to one length (``tc.align_streams``).
+    """
+
+    numbers: tuple[int, ...]
+    cams: list[cameras_lib.Camera]
+    matte_source: str
+    lengths: Mapping[str, int]
+    alignment: tc.Alignment
+
+
+def sequence_inputs(
+    entry: tc.SequenceEntry, calibration: Path, options: BuildOptions
+) -> SequenceInputs:
+    """The cameras, the matte source and the alignment of one sequence under ``options``;
+    FormatError naming the file when one it needs is missing or no frame is left."""
+    numbers, cams = read_rig(calibration, options)
+    _check_inputs_present(entry, numbers)
+    source, matte_lengths = _matte_streams(entry, options, numbers)
+    lengths, alignment = _align(entry, numbers, matte_lengths, options.align_policy)
+    return SequenceInputs(tuple(numbers), list(cams), source, lengths, alignment)
+
+
+@dataclasses.dataclass(frozen=True)
 class BuiltSequence:
     """One sequence after ``build_sequence``: small and picklable (crosses process boundaries).
 
@@ -318,16 +359,13 @@ def build_sequence(
     naming the file when a scratch file cannot be written (a full disk), ValueError naming the
     sequence when no frame shows a performer; ``out_dir`` is removed on any failure.
     """
-    numbers, cams = read_rig(calibration, options)
-    _check_inputs_present(entry, numbers)
-    source, matte_lengths = _matte_streams(entry, options, numbers)
-    lengths, alignment = _align(entry, numbers, matte_lengths, options.align_policy)
+    inputs = sequence_inputs(entry, calibration, options)
+    numbers, cams, source = inputs.numbers, inputs.cams, inputs.matte_source
+    alignment = inputs.alignment
     T = alignment.num_frames
 
-    per_frame, constants = _read_motion(entry, alignment.slices)
-    H, W = int(cams[0].height), int(cams[0].width)
-    hw = matte_size(H, W, options.matte_width)
-    scaled = [cameras_lib.scale_image(c, hw[1] / W, hw[0] / H) for c in cams]
+    per_frame, constants = read_motion(entry, alignment.slices)
+    hw, scaled = working_cameras(cams, options)
     constants |= _sequence_constants(skeleton, numbers, cams, scaled, options)
     rig = cameras_lib.stack_cameras(scaled)
 
@@ -335,7 +373,7 @@ def build_sequence(
     try:  # nothing half-built stays behind
         for key, value in per_frame.items():
             scratch.save_array(out_dir / f"{key}.npy", value)
-        streams_in = _frame_mattes(entry, source, options, alignment.slices, numbers)
+        streams_in = frame_mattes(entry, source, options, alignment.slices, numbers)
         box = search_box(cams, options.search_y_m)
         missing_centres = _write_frames(streams_in, rig, box, options, T, hw, out_dir, progress)
         check_performer_found(sequence_label(entry), missing_centres, T, options)
@@ -347,7 +385,7 @@ def build_sequence(
         "subject": entry.subject,
         "sequence": entry.sequence,
         "num_frames": T,
-        "stream_frames": dict(lengths),
+        "stream_frames": dict(inputs.lengths),
         "align_policy": alignment.policy,
         "dropped_frames": dict(alignment.dropped),
         **_matte_report(entry, source, options, numbers),
@@ -473,7 +511,7 @@ def _write_chunks(
         for b in range(B):
             for c, stream in enumerate(streams_in):
                 chunk[b, c] = downsample_matte(next(stream), hw)
-        centres, volumes = _centres_and_volumes(chunk, rig, box, options)
+        centres, volumes = centres_and_volumes(chunk, rig, box, options)
         centres = centres[:B]
         missing_centres += int(np.isnan(centres).any(axis=1).sum())
         centres = fill_missing_centres(centres, last_centre)
