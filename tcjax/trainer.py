@@ -6,9 +6,11 @@ the model, how a batch feeds it and which optimiser trains it. Every task regres
 error summed over x, y, z, averaged over batch and joints. The paper's stages are tasks built in
 tcjax.stages.
 
-A run's directory holds ``checkpoints/`` (orbax: the latest and the best by validation MPJPE) and
-``metrics.jsonl`` (one line per log interval and per validation; a resumed run first drops the
-lines of the steps it redoes).
+A run's directory holds ``checkpoints/`` (orbax: the latest and the best by validation MPJPE),
+``metrics.jsonl`` and, with tensorboardX installed, ``tensorboard/`` (tcjax.metric_writer: one
+record per log interval, the interval's mean ``loss`` (m²), ``mpjpe_mm``, ``learning_rate`` (when
+the optimiser keeps it in its state) and ``examples_per_s``, and one per validation,
+``val_mpjpe_mm``; a resumed run first drops the records of the steps it redoes).
 
 Randomness: a run gets (init, data, loop) keys; each step folds the step into the loop key, and
 batch k is a function of the data key and k, so resuming replays exactly.
@@ -18,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import logging
 import math
 import sys
@@ -39,6 +40,7 @@ from tqdm import tqdm
 from tcjax import files, metrics
 from tcjax import input as tcinput
 from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
+from tcjax.metric_writer import MetricWriter
 
 Batch = Mapping[str, jax.Array]
 # (model, batch, dropout key or None for evaluation) -> joints (B, J, 3).
@@ -210,53 +212,6 @@ def init_compiler_options(fast_init_compile: bool) -> dict[str, Any]:
     return FAST_COMPILE if fast_init_compile and jax.default_backend() == "cpu" else {}
 
 
-def _keep_until(path: Path, step: int) -> None:
-    """Drops the lines of ``path`` (JSON lines with a ``step``) after ``step``, and any line cut
-    short or unreadable, rewriting the file atomically; leaves it untouched when all are kept."""
-    if not path.exists():
-        return
-    lines = path.read_text().splitlines()
-    kept = []
-    for line in lines:
-        try:
-            entry = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(entry, dict) and isinstance(entry.get("step"), int) and entry["step"] <= step:
-            kept.append(line)
-    if len(kept) < len(lines):
-        logger.info("%s: %d lines after step %d (or unreadable) dropped; they are redone",
-                    path, len(lines) - len(kept), step)
-        files.write_lines(path, kept)
-
-
-class MetricsLog:
-    """Appends metrics as JSON lines, and to TensorBoard when flax's writer can be imported.
-
-    Opened at ``step`` (the restored checkpoint's, 0 for a fresh run), it first drops the lines
-    logged after that step by an interrupted run: the steps they describe are about to be
-    redone, so each step's lines appear once.
-    """
-
-    def __init__(self, directory: Path, step: int = 0):
-        directory.mkdir(parents=True, exist_ok=True)
-        self.path = directory / "metrics.jsonl"
-        _keep_until(self.path, step)
-        try:
-            from flax.metrics import tensorboard  # needs tensorflow and tensorboard
-        except ImportError:
-            self.tensorboard = None
-        else:
-            self.tensorboard = tensorboard.SummaryWriter(str(directory / "tensorboard"))
-
-    def write(self, step: int, values: Mapping[str, float]) -> None:
-        with self.path.open("a") as f:
-            f.write(json.dumps({"step": step, **values}) + "\n")
-        if self.tensorboard is not None:
-            for name, value in values.items():
-                self.tensorboard.scalar(name, value, step)
-
-
 def _check_finite(name: str, step: int, values: Mapping[str, float],
                   batch: Mapping[str, np.ndarray], directory: Path) -> None:
     """Raises FloatingPointError naming the step when the loss is not finite; the step's batch
@@ -354,7 +309,6 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
         data.train, data.operations, batch_size=cfg.batch_size,
         seed=int(jax.random.randint(data_key, (), 0, 2**31 - 1)), start=step,
         worker_count=data.worker_count)
-    log = MetricsLog(directory, step)
 
     def validate(state: TrainState) -> float:
         pred, target = trainer.predict_source(state, data.val, data.operations,
@@ -363,6 +317,7 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
         return metrics.mpjpe(pred, target)
 
     running = _Running()
+    log = MetricWriter(directory, step)
     bar = tqdm(total=cfg.num_steps, initial=step, desc=task.name, file=sys.stderr,
                mininterval=1.0, dynamic_ncols=True)
 
@@ -378,7 +333,7 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
             log.write(step, {**means, "examples_per_s": count * cfg.batch_size / seconds})
 
     pending = None  # the previous step's metrics, read after the next step is dispatched
-    with bar:
+    with log, bar:  # closed (the event file flushed) on an error too
         while step < cfg.num_steps:
             host_batch = next(iterator)
             state, step_metrics = trainer.train_step(state, trainer.shard(host_batch), loop_key)
