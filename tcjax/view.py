@@ -443,10 +443,14 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
 
 def _log_pvh(rec, rr, pending: Sequence[tuple[int, list[np.ndarray]]], rig: cameras_lib.Camera,
              box: tuple[np.ndarray, np.ndarray], options: BuildOptions, threshold: float) -> None:
-    """The PVH of a chunk of frames, as the builder computes it (``centres_and_volumes``)."""
+    """The PVH of a chunk of frames, as the builder computes it (``centres_and_volumes``); the
+    chunk is padded with empty mattes to ``options.chunk_frames`` frames, so that the PVH
+    compiles once whatever the window's length."""
     mattes = np.stack([np.stack(m) for _, m in pending])
-    centres, volumes = sequence_lib.centres_and_volumes(mattes, rig, box, options)
-    for (f, _), centre, volume in zip(pending, centres, volumes, strict=True):
+    padded = np.zeros((max(options.chunk_frames, len(mattes)), *mattes.shape[1:]), mattes.dtype)
+    padded[:len(mattes)] = mattes
+    centres, volumes = sequence_lib.centres_and_volumes(padded, rig, box, options)
+    for (f, _), centre, volume in zip(pending, centres, volumes, strict=False):
         rec.set_time("frame", sequence=f)
         if np.isnan(centre).any():
             rec.log("world/pvh", rr.Clear(recursive=False))
