@@ -433,6 +433,9 @@ def _evaluate_flags(flag_values: flags.FlagValues) -> int:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 1
     print(result.text)
+    # On stderr: `make eval` discards the text above (it prints evaluation.md itself).
+    print(f"evaluate: {len(result.files)} files and {len(result.pictures)} pictures written to "
+          f"{result.files['metrics.json'].parent}", file=sys.stderr)
     return 0
 
 

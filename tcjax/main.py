@@ -37,8 +37,10 @@ def main(argv: list[str]) -> None:
     if _STAGES.value is not None:
         config.stages = tuple(s for s in _STAGES.value if s)
     summary = pipeline.train_and_evaluate(config, _WORKDIR.value)
-    logging.getLogger("tcjax.main").info("validation MPJPE per run (mm): %s",
-                 {name: s["val_mpjpe_mm"] for name, s in summary["stages"].items()})
+    logging.getLogger("tcjax.main").info(
+        "validation MPJPE per run (mm): %s; the runs' checkpoints and metrics, predictions/ and "
+        "summary.json in %s", {name: s["val_mpjpe_mm"] for name, s in summary["stages"].items()},
+        _WORKDIR.value)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ import dataclasses
 import functools
 import logging
 import math
-import sys
 import time
 from collections.abc import Callable, Hashable, Mapping, Sequence
 from pathlib import Path
@@ -37,7 +36,7 @@ from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from tcjax import files, metrics
+from tcjax import files, metrics, progress
 from tcjax import input as tcinput
 from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
 from tcjax.metric_writer import MetricWriter
@@ -318,15 +317,17 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
 
     running = _Running()
     log = MetricWriter(directory, step)
-    bar = tqdm(total=cfg.num_steps, initial=step, desc=task.name, file=sys.stderr,
-               mininterval=1.0, dynamic_ncols=True)
+    bar = tqdm(total=cfg.num_steps, initial=step, desc=task.name, dynamic_ncols=True,
+               **progress.bar_options(terminal_interval_s=1.0))
 
     def consume(step: int, step_metrics: Mapping[str, jax.Array],
                 batch: Mapping[str, np.ndarray]) -> None:
         values = {k: float(v) for k, v in jax.device_get(step_metrics).items()}
         _check_finite(task.name, step, values, batch, directory)
         running.add(values)
-        bar.set_postfix(loss=f"{values['loss']:.4g}", mpjpe_mm=f"{running.means()['mpjpe_mm']:.1f}")
+        # Shown at the bar's next redraw: a redraw per step would flood a log file.
+        bar.set_postfix(loss=f"{values['loss']:.4g}",
+                        mpjpe_mm=f"{running.means()['mpjpe_mm']:.1f}", refresh=False)
         if step % cfg.log_every_steps == 0:
             means, count = running.means(), running.count
             seconds = running.reset()
@@ -349,6 +350,9 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
                 checkpoints.save(step, state, val)
                 bar.write(f"{task.name} step {step}: validation MPJPE {val:.1f} mm")
             bar.update(1)
+    logger.info("%s: trained to step %d; checkpoints in %s, metrics in %s%s", task.name, step,
+                checkpoints.directory, log.path,
+                "" if log.tensorboard_dir is None else f" and {log.tensorboard_dir}")
 
 
 def abstract_state(trainer: Trainer) -> TrainState:

@@ -41,6 +41,7 @@ from data_pipelines.total_capture.sequence import (
 )
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
 from tcjax.formats import totalcapture as tc
+from tcjax.progress import bar_options
 from tcjax.protocol import sequence_label
 
 # ----------------------------------------------------------------------------- in a worker
@@ -251,6 +252,7 @@ class SequenceStore:
             desc=f"{desc}: building {len(todo)} sequences" if desc else "building sequences",
             unit=" frame sets",
             leave=False,
+            **bar_options(),
         )
         with bar:
             workers = min(self.num_workers, len(todo))

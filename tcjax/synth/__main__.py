@@ -91,7 +91,8 @@ def _write(flag_values: flags.FlagValues) -> int:
     images = sum(r.frames for r in reports) * config.num_cameras
     size = sum(r.bytes_written for r in reports)
     print(
-        f"wrote {len(reports)} sequences, {images} images ({config.width}x{config.height}), "
+        f"wrote {len(reports)} sequences to {out}, {images} images "
+        f"({config.width}x{config.height}), "
         f"{size / 2**20:.1f} MiB in {elapsed:.1f} s: {images / elapsed:.0f} images/s "
         f"with {workers} workers; contact sheet {sheet}"
     )

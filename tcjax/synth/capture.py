@@ -26,6 +26,7 @@ from tqdm import tqdm
 from tcjax import rotations
 from tcjax.cameras import Camera
 from tcjax.formats import totalcapture as tc
+from tcjax.progress import bar_options
 from tcjax.synth import imu_sim, photometry, render, seeding
 from tcjax.synth.imu_sim import ImuNoise
 from tcjax.synth.motion import (
@@ -210,7 +211,8 @@ def _init_worker() -> None:
 
 
 def _run(tasks: Sequence[SequenceTask], workers: int, progress: bool) -> list[SequenceReport]:
-    bar = tqdm(total=len(tasks), unit="seq", desc="synth", disable=not progress)
+    bar = tqdm(total=len(tasks), unit="seq", desc="synth", disable=not progress,
+               **bar_options())
     reports = []
     try:
         if workers <= 1:
