@@ -127,7 +127,8 @@ def test_the_papers_runlocal_steps_every_stage_on_the_pipelines_batches():
         state, step_metrics = jax.eval_shape(run.train_step, run.state_shape, batch,
                                              jax.random.key(0))
         assert jax.tree.structure(state) == jax.tree.structure(run.state_shape), stage.name
-        assert {k: v.shape for k, v in step_metrics.items()} == {"loss": (), "mpjpe_mm": ()}
+        assert {k: v.shape for k, v in step_metrics.items()} == {
+            "loss": (), "mpjpe_mm": (), "learning_rate": ()}, stage.name
 
 
 def test_a_command_line_override_reaches_the_model():
