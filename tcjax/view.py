@@ -472,14 +472,15 @@ def screenshot(recording: Path, png: Path, frame: int | None = None, size: str =
     png = Path(png).resolve()
     png.parent.mkdir(parents=True, exist_ok=True)
     executable = Path(sys.executable).with_name("rerun")
+    driver = ("a Vulkan or OpenGL driver is needed; without a GPU, Mesa's: apt install "
+              "mesa-vulkan-drivers")
     try:
         viewer = rr.Viewer.spawn(headless=True, port=port, hide_welcome_screen=True,
                                  executable_path=str(executable) if executable.is_file() else None,
                                  extra_args=["--window-size", size])
     except Exception as e:  # the SDK raises bare exceptions for a missing binary or adapter
-        raise RuntimeError(f"the Rerun viewer could not start to render {recording}: {e} (a "
-                           "Vulkan or OpenGL driver is needed; without a GPU, Mesa's: apt install "
-                           "mesa-vulkan-drivers)") from e
+        raise RuntimeError(f"the Rerun viewer could not start to render {recording}: {e} "
+                           f"({driver})") from e
     try:
         viewer.open(str(Path(recording).resolve()))
         if frame is None:
@@ -488,6 +489,9 @@ def screenshot(recording: Path, png: Path, frame: int | None = None, size: str =
             viewer.set_time("frame", sequence=int(frame), play_state="paused")
         time.sleep(settle_s)  # images decode after the cursor moves; the save waits for a paint
         viewer.save_screenshot(str(png))
+    except Exception as e:  # a viewer that died (no adapter) or did not answer in time
+        raise RuntimeError(f"the Rerun viewer could not render {recording}: {e} ({driver})"
+                           ) from e
     finally:
         viewer.quit()
     if not png.is_file():
