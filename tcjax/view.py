@@ -251,7 +251,7 @@ def run_frames(workdir: Path, split: str | None, subject: int, sequence: str,
 def _blueprint(rr, numbers: Sequence[int], eye: np.ndarray, target: np.ndarray, run: bool):
     rrb = rr.blueprint
     cameras = rrb.Grid(*[rrb.Spatial2DView(origin=f"world/cameras/cam{k}", name=f"camera {k}")
-                         for k in numbers[:4]])
+                         for k in numbers[:4]], grid_columns=2)
     series = [rrb.TimeSeriesView(origin="imu_error_deg", name="IMU vs Vicon bone (deg)")]
     if run:
         series.append(rrb.TimeSeriesView(origin="mpjpe_mm", name="MPJPE per frame (mm)"))
