@@ -124,14 +124,19 @@ def test_pvh_voxels_sit_at_their_world_positions():
     np.testing.assert_allclose(occupancy, [1.0])
 
 
-def _workdir(tmp_path, capture, offsets_mm):
-    entry = tc.index_capture(capture).get(1, "walking2")
-    truth = tc.read_vicon_positions(entry.path("gt_pos")).joints_TxJx3[:FRAMES]
-    frames = np.arange(FRAMES)
-    arrays = {"subject": np.full(FRAMES, 1), "sequence": np.full(FRAMES, "walking2"),
-              "frame": frames, "joints": truth}
+def _workdir(tmp_path, capture, offsets_mm, takes=((1, "walking2"),)):
+    """A workdir whose test predictions of ``takes`` are the capture's ground truth shifted
+    along x by ``offsets_mm`` (per stream)."""
+    index = tc.index_capture(capture)
+    parts = []
+    for subject, sequence in takes:
+        truth = tc.read_vicon_positions(index.get(subject, sequence).path("gt_pos")).joints_TxJx3
+        parts.append({"subject": np.full(len(truth), subject),
+                      "sequence": np.full(len(truth), sequence),
+                      "frame": np.arange(len(truth)), "joints": truth})
+    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     for stream, mm in offsets_mm.items():
-        arrays[stream] = truth + np.array([mm / 1000.0, 0.0, 0.0], np.float32)
+        arrays[stream] = arrays["joints"] + np.array([mm / 1000.0, 0.0, 0.0], np.float32)
     workdir = tmp_path / "work"
     (workdir / "predictions").mkdir(parents=True)
     np.savez(workdir / "predictions" / "test.npz", **arrays)
@@ -186,3 +191,14 @@ def test_the_command_writes_the_recording(capture, tmp_path, capsys):
     assert view.run(argv) == 0
     assert f"s4/acting3 frames 1:3 written to {out}" in capsys.readouterr().out
     assert sorted(_read(out)["/world/vicon/joints"]["frame"]) == [1, 2]
+
+
+def test_the_command_follows_the_evaluated_sequence_of_a_workdir(capture, tmp_path, capsys):
+    """Without --sequence, the first unseen subject's take (as tcjax.evaluate's pictures)."""
+    workdir = _workdir(tmp_path, capture, {"pvh": 10.0}, takes=((1, "walking2"), (4, "acting3")))
+    out = tmp_path / "v.rrd"
+    argv = ["view", f"--capture={capture}", f"--workdir={workdir}", f"--out={out}",
+            "--image_width=32"]
+    assert view.run(argv) == 0
+    assert "s4/acting3 frames 0:" in capsys.readouterr().out
+    np.testing.assert_allclose(_series(_read(out), "/mpjpe_mm/pvh")[1], 10.0, rtol=1e-4)
