@@ -13,31 +13,15 @@ import numpy as np
 import pytest
 
 from experiments import demo
-from tcjax import files, stages, trainer
-from tcjax import input as tcinput
+from tcjax import stages, trainer
 from tcjax.metric_writer import JSONL_NAME, TENSORBOARD_DIR, MetricWriter
-from tests.fake_capture import FakeCapture
+from tests.test_train import fusion_data
 
 TAGS = {"loss", "mpjpe_mm", "learning_rate", "examples_per_s", "val_mpjpe_mm"}
 
 
 class _Killed(Exception):
     """Stands for a kill of the training process."""
-
-
-def _fusion_data(workdir: Path) -> trainer.Data:
-    """Windows of two noisy copies of a fake capture's joints, as the fusion layer reads."""
-    frames = tcinput.FrameArrays(workdir / "cache")
-    tcinput.cache_frames(FakeCapture(subjects=(1,), num_frames=12), frames)
-    rng = np.random.default_rng(0)
-    streams = []
-    for name in ("a", "b"):
-        noise = rng.normal(scale=0.05, size=frames["joints"].shape).astype(np.float32)
-        files.write_npy(workdir / f"{name}.npy", frames["joints"][:] + noise)
-        streams.append(tcinput.NpyArray(workdir / f"{name}.npy"))
-    rows = np.arange(len(frames))[:, None]
-    return trainer.Data(tcinput.WindowSource(frames, streams, rows[:16]),
-                        tcinput.WindowSource(frames, streams, rows[16:]))
 
 
 def _fit_fusion(workdir: Path) -> Path:
@@ -47,7 +31,7 @@ def _fit_fusion(workdir: Path) -> Path:
                                eval_every_steps=2, log_every_steps=1)
     keys = tuple(jax.random.split(jax.random.key(3), 3))
     run = workdir / "fusion"
-    trainer.fit(stages.fusion_task(config.fusion, 21), _fusion_data(workdir),
+    trainer.fit(stages.fusion_task(config.fusion, 21), fusion_data(workdir),
                 config.fusion.train, run, keys, trainer.make_mesh())
     return run
 

@@ -385,8 +385,9 @@ def test_batch_size_must_split_over_devices(tmp_path):
                     tmp_path, None, three_devices)
 
 
-def fusion_fit(workdir: Path) -> list[dict]:
-    """Two fusion steps of batch 4 on random streams; returns the logged metrics."""
+def fusion_data(workdir: Path) -> trainer.Data:
+    """Windows of two noisy copies of a fake capture's joints, as the fusion layer reads them:
+    16 training rows, the rest for validation (files under ``workdir``)."""
     frames = tcinput.FrameArrays(workdir / "cache")
     tcinput.cache_frames(FakeCapture(subjects=(1,), num_frames=12), frames)
     rng = np.random.default_rng(0)
@@ -396,8 +397,13 @@ def fusion_fit(workdir: Path) -> list[dict]:
         files.write_npy(workdir / f"{name}.npy", frames["joints"][:] + noise)
         streams.append(tcinput.NpyArray(workdir / f"{name}.npy"))
     rows = np.arange(len(frames))[:, None]
-    data = trainer.Data(tcinput.WindowSource(frames, streams, rows[:16]),
-                      tcinput.WindowSource(frames, streams, rows[16:]))
+    return trainer.Data(tcinput.WindowSource(frames, streams, rows[:16]),
+                        tcinput.WindowSource(frames, streams, rows[16:]))
+
+
+def fusion_fit(workdir: Path) -> list[dict]:
+    """Two fusion steps of batch 4 on random streams; returns the logged metrics."""
+    data = fusion_data(workdir)
     config = tiny_config()
     config.fusion.train.update(batch_size=4, eval_batch_size=4)
     keys = tuple(jax.random.split(jax.random.key(3), 3))
