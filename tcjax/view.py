@@ -47,11 +47,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 from absl import app, flags
+from tqdm import tqdm
 
 from data_pipelines.total_capture import sequence as sequence_lib
 from data_pipelines.total_capture.options import BuildOptions
 from tcjax import cameras as cameras_lib
-from tcjax import imu, rotations, scoring
+from tcjax import imu, progress, rotations, scoring
 from tcjax.formats import totalcapture as tc
 from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21, imu_joint_indices
 from tcjax.tables import STREAM_NAMES
@@ -401,8 +402,10 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
     pending: list[tuple[int, list[np.ndarray]]] = []
     complete = False
     try:
-        for i, (images, frame_mattes) in enumerate(zip(_frames_of(videos), _frames_of(mattes),
-                                                       strict=False)):
+        frame_sets = zip(_frames_of(videos), _frames_of(mattes), strict=False)
+        bar = tqdm(frame_sets, total=win.stop - win.start, desc=f"view {label}", unit="frame",
+                   **progress.bar_options())
+        for i, (images, frame_mattes) in enumerate(bar):
             f = win.start + i
             rec.set_time("frame", sequence=f)
             for k, cam, image, matte in zip(inputs.numbers, shown, images, frame_mattes,
