@@ -15,10 +15,9 @@ The joints are mapped to TotalCapture's 21 (``TOTALCAPTURE_21`` order) by name: 
 ``TOTALCAPTURE_21`` themselves, or one of the keypoint sets of :data:`KEYPOINT_SETS` (COCO-17,
 OpenPose BODY_25), each through its table of joints that stand for the same body point. A
 TotalCapture joint with no counterpart (the spine joints, the clavicles; the head for COCO) is
-left undetected (NaN, confidence 0); nothing is interpolated. The counterparts are not the same
-points: a detector's hip keypoint is on the skin's surface model of its training set, the Vicon
-hip is the joint centre of the fitted skeleton, a few centimetres apart; ``docs/detections.md``
-says which.
+left undetected (NaN, confidence 0); nothing is interpolated. The counterparts are the same
+joints, not the same points: a detector follows its training set's annotation convention, the
+Vicon joints are centres of a fitted skeleton (``docs/detections.md``).
 
 Every problem is a :class:`FormatError` naming the file.
 """
