@@ -126,21 +126,28 @@ def _room_colour(room: Room, origin_3: np.ndarray, dirs_Nx3: np.ndarray) -> np.n
     return colour
 
 
-def render_background(cam: Camera, room: Room, supersample: int = 2) -> np.ndarray:
+def render_background(cam: Camera, room: Room, supersample: int = 2,
+                      rows_per_chunk: int = 68) -> np.ndarray:
     """The empty room seen by ``cam`` (its clean plate), HxWx3 uint8 BGR, with lens vignetting.
 
     Each pixel averages ``supersample²`` rays (through ``cameras.pixel_to_ray``, so the lens
-    distortion is the calibrated one) to keep fine texture from aliasing.
+    distortion is the calibrated one) to keep fine texture from aliasing. Rays are traced
+    ``rows_per_chunk`` image rows at a time, so that the float64 temporaries of a 1920×1080
+    plate stay in tens of MB, not GB (the result does not depend on it).
     """
     W, H = cam.width, cam.height
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
-    u = (np.arange(W)[None, :, None, None] + offsets[None, None, None, :]).astype(np.float64)
-    v = (np.arange(H)[:, None, None, None] + offsets[None, None, :, None]).astype(np.float64)
-    u, v = np.broadcast_arrays(u, v)
-    uv = np.stack([u.ravel(), v.ravel()], axis=-1).astype(np.float32)
-    origin, dirs = _pixel_to_ray(_float32_camera(cam), uv)
-    colour = _room_colour(room, np.asarray(origin, np.float64), np.asarray(dirs, np.float64))
-    colour = colour.reshape(H, W, supersample * supersample, 3).mean(axis=2)
+    camera = _float32_camera(cam)
+    colour = np.empty((H, W, 3))
+    for top in range(0, H, rows_per_chunk):
+        rows = np.arange(top, min(top + rows_per_chunk, H))
+        u = (np.arange(W)[None, :, None, None] + offsets[None, None, None, :]).astype(np.float64)
+        v = (rows[:, None, None, None] + offsets[None, None, :, None]).astype(np.float64)
+        u, v = np.broadcast_arrays(u, v)
+        uv = np.stack([u.ravel(), v.ravel()], axis=-1).astype(np.float32)
+        origin, dirs = _pixel_to_ray(camera, uv)
+        rays = _room_colour(room, np.asarray(origin, np.float64), np.asarray(dirs, np.float64))
+        colour[rows] = rays.reshape(len(rows), W, supersample * supersample, 3).mean(axis=2)
     xn = (np.arange(W) - (W - 1) / 2) / (W / 2)
     yn = (np.arange(H) - (H - 1) / 2) / (W / 2)
     vignette = 1 - 0.18 * (xn[None, :] ** 2 + yn[:, None] ** 2)
