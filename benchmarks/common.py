@@ -11,6 +11,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from absl import app
 
 from tcjax import files
@@ -75,3 +76,15 @@ def absl_main(run: Callable[[], Any]) -> Callable[[list[str]], None]:
         run()
 
     return main
+
+
+def joint_occupancy(volume_GxGxG: np.ndarray, centre_3: np.ndarray, extent: float,
+                    joints_Jx3: np.ndarray) -> np.ndarray:
+    """Occupancy (J,) of the voxel holding each joint (world x, y, z axes; 0 outside the cube)."""
+    G = volume_GxGxG.shape[0]
+    index = np.floor((joints_Jx3 - centre_3) / (extent / G) + G / 2).astype(int)
+    inside = np.all((index >= 0) & (index < G), axis=1)
+    out = np.zeros(len(joints_Jx3), np.float32)
+    i = index[inside]
+    out[inside] = volume_GxGxG[i[:, 0], i[:, 1], i[:, 2]]
+    return out

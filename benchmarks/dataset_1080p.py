@@ -6,27 +6,31 @@ the decode floor measured in the same run.
 Writes a synthetic capture of one take (s1/walking2) at 1920×1080 to a temporary directory,
 then, in this one process (one worker of the build's pool):
 
-  decode      the take's 8 videos decoded and discarded: the floor of any build;
-  decode+matte  the same, each frame set matted against the clean plates as the builder does
-              (``sequence.frame_mattes``);
-  build       ``sequence.build_sequence`` of the take: decode, matte, downsample, centre, PVH and
-              the scratch arrays (the tfds serialisation, measured by dataset_bench, is not in it),
-              warm: a first build compiles the PVH, the second is timed.
-
-Each is reported in frame sets per second and as a ratio to the decode floor (issue 15's goal:
-the build within 1.5× of it).
+  decode        the take's 8 videos decoded and discarded: the floor of any build;
+  decode_matte  the same, each frame set matted against the clean plates as the builder does
+                (``sequence.frame_mattes``);
+  build         ``sequence.build_sequence`` of the take: decode, matte, downsample, centre, PVH
+                and the scratch arrays (the tfds serialisation, measured by dataset_bench, is not
+                in it), warm: a first build compiles the PVH;
+the last two with matting at the video's width (the default) and at each of
+``--matting_widths`` (``BuildOptions.matting_width``: frames area-downsampled before matting).
+Each is reported in frame sets per second and as a ratio to the decode floor (the goal: the
+build within 1.5× of it); and, of each width's volumes, how many ground-truth joints lie in an
+occupied voxel (as pvh_sampling) and how far they differ from the full width's.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from absl import app, flags
 
-from benchmarks.common import BENCH_JSON, absl_main, update_bench_json
+from benchmarks.common import BENCH_JSON, absl_main, joint_occupancy, update_bench_json
 from data_pipelines.total_capture import sequence as sequence_lib
 from data_pipelines.total_capture import skeletons
 from data_pipelines.total_capture.total_capture_dataset_builder import Builder
@@ -39,6 +43,9 @@ _HEIGHT = flags.DEFINE_integer("height", 1080, "Video height, pixels.")
 _CONFIG = flags.DEFINE_enum("config", "pvh", [c.name for c in Builder.BUILDER_CONFIGS
                                               if c.options.output == "pvh"],
                             "Builder config whose options the build uses.")
+_MATTING_WIDTHS = flags.DEFINE_list(
+    "matting_widths", ["960", "480", "240"], "Matting widths compared with the video's own "
+    "(BuildOptions.matting_width).")
 _OUT = flags.DEFINE_string("out", BENCH_JSON, "The JSON file whose dataset_1080p section is "
                            "replaced.")
 
@@ -57,8 +64,23 @@ def _decode_and_matte(entry: tc.SequenceEntry, inputs: sequence_lib.SequenceInpu
     return sum(1 for _ in zip(*streams, strict=True))
 
 
+def _quality(built: Path, options) -> dict[str, float]:
+    """Of one build's stored volumes: the mean occupancy of the voxel holding each ground-truth
+    joint, and the fraction of joints whose voxel is occupied (≥ 0.1), as pvh_sampling."""
+    volumes = np.load(built / "volume.npy").astype(np.float32) / 255.0
+    centres, joints = np.load(built / "volume_centre.npy"), np.load(built / "joints.npy")
+    occupancy = np.stack([joint_occupancy(v, c, options.extent_m, j)
+                          for v, c, j in zip(volumes, centres, joints, strict=True)])
+    return {"joint_occupancy": round(float(occupancy.mean()), 4),
+            "joints_inside": round(float((occupancy >= 0.1).mean()), 4)}
+
+
 def run_benchmark() -> dict:
-    options = next(c.options for c in Builder.BUILDER_CONFIGS if c.name == _CONFIG.value)
+    base = next(c.options for c in Builder.BUILDER_CONFIGS if c.name == _CONFIG.value)
+    widths = sorted({int(w) for w in _MATTING_WIDTHS.value if int(w) < _WIDTH.value},
+                    reverse=True)
+    routes = {str(_WIDTH.value): base} | {
+        str(w): dataclasses.replace(base, matting_width=w) for w in widths}
     with tempfile.TemporaryDirectory(prefix="dataset_1080p-") as tmp:
         root = Path(tmp) / "capture"
         t0 = time.perf_counter()
@@ -68,21 +90,27 @@ def run_benchmark() -> dict:
               f"{time.perf_counter() - t0:.0f} s")
         index = tc.index_capture(root)
         entry = index.get(1, "walking2")
-        inputs = sequence_lib.sequence_inputs(entry, index.calibration, options)
+        inputs = sequence_lib.sequence_inputs(entry, index.calibration, base)
         skeleton = skeletons.subject_skeletons(index, [1])[1]
-        seconds = {}
+        seconds, quality = {}, {}
         t = time.perf_counter()
         sets = _decode(entry, list(inputs.numbers))
         seconds["decode"] = time.perf_counter() - t
-        t = time.perf_counter()
-        _decode_and_matte(entry, inputs, options)
-        seconds["decode_matte"] = time.perf_counter() - t
-        sequence_lib.build_sequence(entry, index.calibration, skeleton, options,
+        sequence_lib.build_sequence(entry, index.calibration, skeleton, base,
                                     Path(tmp) / "warm")  # compiles the PVH
-        t = time.perf_counter()
-        sequence_lib.build_sequence(entry, index.calibration, skeleton, options,
-                                    Path(tmp) / "timed")
-        seconds["build"] = time.perf_counter() - t
+        for width, options in routes.items():
+            t = time.perf_counter()
+            _decode_and_matte(entry, inputs, options)
+            seconds[f"decode_matte_{width}"] = time.perf_counter() - t
+            t = time.perf_counter()
+            sequence_lib.build_sequence(entry, index.calibration, skeleton, options,
+                                        Path(tmp) / width)
+            seconds[f"build_{width}"] = time.perf_counter() - t
+            quality[width] = _quality(Path(tmp) / width, options)
+        full = np.load(Path(tmp) / str(_WIDTH.value) / "volume.npy").astype(np.float32) / 255
+        volume_diff = {w: round(float(np.abs(
+            np.load(Path(tmp) / w / "volume.npy").astype(np.float32) / 255 - full).mean()), 5)
+            for w in routes}
     rates = {k: sets / s for k, s in seconds.items()}
     result = {
         "frame_sets": sets,
@@ -91,14 +119,21 @@ def run_benchmark() -> dict:
         "config": _CONFIG.value,
         "frame_sets_per_s": {k: round(v, 3) for k, v in rates.items()},
         "ratio_to_decode": {k: round(seconds[k] / seconds["decode"], 2) for k in seconds},
+        "pvh_quality_by_matting_width": quality,
+        "volume_mean_abs_diff_to_full_width": volume_diff,
         "cpus": os.cpu_count(),
         "note": "one process (one build worker); build = decode, matte, PVH, scratch arrays, "
-                "warm; the goal is build within 1.5x of decode",
+                "warm; keys end in the matting width (BuildOptions.matting_width; the video's "
+                "own is the default); the goal is build within 1.5x of decode",
     }
     update_bench_json("dataset_1080p", result, _OUT.value)
     for k in seconds:
-        print(f"dataset_1080p {k:>13}: {rates[k]:6.2f} frame sets/s "
+        print(f"dataset_1080p {k:>17}: {rates[k]:6.2f} frame sets/s "
               f"({seconds[k] / seconds['decode']:.1f}x the decode floor)")
+    for width, q in quality.items():
+        print(f"dataset_1080p matting at {width:>4} px: joints inside "
+              f"{100 * q['joints_inside']:.1f} %, mean joint occupancy {q['joint_occupancy']:.3f}"
+              f", volumes differ from full width by {volume_diff[width]} (mean |difference|)")
     return result
 
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from absl import app, flags
 
-from benchmarks.common import BENCH_JSON, absl_main, update_bench_json
+from benchmarks.common import BENCH_JSON, absl_main, joint_occupancy, update_bench_json
 from data_pipelines.total_capture import sequence, skeletons
 from data_pipelines.total_capture.total_capture_dataset_builder import Builder
 from tcjax.formats import totalcapture as tc
@@ -45,18 +45,6 @@ _FRAMES = flags.DEFINE_integer("frames", 20, "Frames per synthetic sequence.")
 _OCCUPIED = flags.DEFINE_float("occupied", 0.1, "Occupancy from which a voxel counts as occupied.")
 _OUT = flags.DEFINE_string("out", BENCH_JSON, "The JSON file whose pvh_sampling section is "
                            "replaced.")
-
-
-def joint_occupancy(volume_GxGxG: np.ndarray, centre_3: np.ndarray, extent: float,
-                    joints_Jx3: np.ndarray) -> np.ndarray:
-    """Occupancy (J,) of the voxel holding each joint (world x, y, z axes; 0 outside the cube)."""
-    G = volume_GxGxG.shape[0]
-    index = np.floor((joints_Jx3 - centre_3) / (extent / G) + G / 2).astype(int)
-    inside = np.all((index >= 0) & (index < G), axis=1)
-    out = np.zeros(len(joints_Jx3), np.float32)
-    i = index[inside]
-    out[inside] = volume_GxGxG[i[:, 0], i[:, 1], i[:, 2]]
-    return out
 
 
 def build_all(capture: Path, entries, options, scratch: Path) -> dict[str, np.ndarray | list]:

@@ -44,6 +44,14 @@ class BuildOptions:
         subtraction against each camera's clean plate), or 'auto' (given where a sequence has them
         for every camera, else clean plates).
       matting_method: the ``tcjax.matting`` method for background subtraction.
+      matting_width: width in pixels at which background subtraction runs: each frame and
+        its clean plate are area-downsampled to it first (never upsampled), and the matte is
+        then downsampled to ``matte_width`` as always. None (the default, and every dataset
+        built before this option): the video's own width. Matting costs per pixel, and at
+        1920×1080 it is nearly all of a build (``benchmarks.dataset_1080p``), but matting small
+        frames loses thin limbs (the morphology's radii are in pixels, and a mixed pixel at an
+        edge is matted once rather than averaged from matted ones): measure before lowering it.
+        At least ``matte_width``.
       align_policy: ``tcjax.formats.totalcapture.align_streams`` policy, 'start' or 'end'.
       chunk_frames: frame sets per PVH batch (bounds memory: mattes of one chunk, never a video).
       max_missing_centre_fraction: fraction of a sequence's frames that may show no performer
@@ -63,6 +71,7 @@ class BuildOptions:
     matte_width: int | None = 240
     matte_source: str = "auto"
     matting_method: str = "colour_distance"
+    matting_width: int | None = None
     align_policy: str = "start"
     chunk_frames: int = 16
     max_missing_centre_fraction: float = 0.2
@@ -79,6 +88,11 @@ class BuildOptions:
                 f"matting_method: expected one of {tuple(matting.METHODS)}, "
                 f"got {self.matting_method!r}"
             )
+        if self.matting_width is not None and (
+                self.matting_width < 1
+                or (self.matte_width is not None and self.matting_width < self.matte_width)):
+            raise ValueError(f"matting_width: expected None or a width of at least matte_width="
+                             f"{self.matte_width}, got {self.matting_width}")
         if self.align_policy not in tc.ALIGN_POLICIES:
             raise ValueError(
                 f"align_policy: expected one of {tc.ALIGN_POLICIES}, got {self.align_policy!r}"

@@ -71,6 +71,11 @@ def working_cameras(
     return hw, [cameras_lib.scale_image(c, hw[1] / W, hw[0] / H) for c in cams]
 
 
+def _area_resize(image_HxWx3: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """A uint8 image area-averaged to ``hw`` (h, w) (``BuildOptions.matting_width``)."""
+    return cv2.resize(image_HxWx3, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
+
+
 def matte_source(entry: tc.SequenceEntry, options: BuildOptions, cams: Sequence[int]) -> str:
     """'given' or 'clean_plate': where the mattes of cameras ``cams`` (1-based) come from under
     ``options.matte_source`` ('auto': given where the sequence has them for every camera)."""
@@ -119,6 +124,9 @@ def frame_mattes(
 
     def subtracted(k: int) -> Iterator[np.ndarray]:
         plate = tc.read_clean_plate(entry.clean_plates[k])
+        hw = matte_size(*plate.shape[:2], options.matting_width)
+        resize = hw != plate.shape[:2]
+        small_plate = _area_resize(plate, hw) if resize else plate
         s = slices[f"cam{k}"]
         for image in tc.iter_video_frames(entry.video(k), s.start, s.stop):
             if image.shape != plate.shape:
@@ -126,7 +134,8 @@ def frame_mattes(
                     entry.clean_plates[k], None,
                     f"clean plate is {plate.shape}, camera {k}'s video frames are {image.shape}",
                 )  # fmt: skip
-            yield matting.soft_matte(image, plate, method=options.matting_method)
+            frame = _area_resize(image, hw) if resize else image
+            yield matting.soft_matte(frame, small_plate, method=options.matting_method)
 
     make = given if source == "given" else subtracted
     return [make(k) for k in cams]
