@@ -64,6 +64,21 @@ def test_the_recording_holds_every_camera_frame_and_stream(recorded):
     assert len(got["/world/imu/bone_axes"]["Arrows3D:vectors"][0]) == 3 * len(IMU_SITES)
 
 
+def test_the_hull_is_drawn_where_the_performer_is(recorded):
+    """The PVH's voxels (found and centred without ground truth) sit on the Vicon skeleton: the
+    hull's mean within 0.3 m of the joints' mean in every frame that shows one."""
+    _, got = recorded
+    pvh, vicon = got["/world/pvh"], got["/world/vicon/joints"]
+    joints = dict(zip(vicon["frame"], vicon["Points3D:positions"], strict=True))
+    shown = [(f, np.array(p)) for f, p in zip(pvh["frame"], pvh["Points3D:positions"],
+                                              strict=True) if len(p)]
+    assert len(shown) >= 3  # the dummy capture's 128-pixel views leave a frame below 0.3
+    for f, points in shown:
+        body = np.array(joints[f])
+        assert np.linalg.norm(points.mean(0) - body.mean(0)) < 0.3, f
+        assert np.abs(points - body.mean(0)).max() < 1.2  # inside the 2.4 m volume
+
+
 def test_cameras_carry_the_calibration_in_the_opencv_convention(recorded, capture):
     _, got = recorded
     cams = tc.read_calibration(tc.calibration_path(capture))
