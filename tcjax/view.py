@@ -235,6 +235,7 @@ def run_frames(workdir: Path, split: str | None, subject: int, sequence: str,
                                                    strict=True)})
         raise ValueError(f"{workdir}: no test predictions of s{subject}/{sequence}; it has "
                          f"{', '.join(have)}")
+    num_test_frames = len(rows)
     mpjpe = {s: float(np.nanmean(scoring.frame_errors_mm(a[rows], preds.truth_NxJx3[rows])))
              for s, a in preds.streams.items()}
     rows = rows[np.argsort(preds.frame_N[rows], kind="stable")]
@@ -246,7 +247,7 @@ def run_frames(workdir: Path, split: str | None, subject: int, sequence: str,
         raise ValueError(f"{workdir}: its ground truth of s{subject}/{sequence} is not the "
                          "capture's (was it trained on a dataset built from --capture?)")
     return RunFrames(frames, {s: a[rows] for s, a in preds.streams.items()}, truth, mpjpe,
-                     int(np.sum((preds.subject_N == subject) & (preds.sequence_N == sequence))))
+                     num_test_frames)
 
 
 def _blueprint(rr, numbers: Sequence[int], eye: np.ndarray, target: np.ndarray, run: bool):

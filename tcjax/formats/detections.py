@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from tcjax import files
 from tcjax.formats.totalcapture.errors import FormatError
 from tcjax.skeleton import TOTALCAPTURE_21
 
@@ -172,10 +173,7 @@ def write_detections(path: PathLike, keypoints_FxJx3: np.ndarray, joints: Sequen
               "joints": np.asarray([str(j) for j in joints])}
     if frames_F is not None:
         arrays["frames"] = np.asarray(frames_F, np.int64)
-    tmp = path.with_name(path.name + ".partial.npz")
-    np.savez(tmp, **arrays)
-    tmp.replace(path)
-    return path
+    return files.write_npz(path, **arrays)
 
 
 def sequence_detections(root: PathLike, subject: int, sequence: str, cameras: Sequence[int],
