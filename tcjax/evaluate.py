@@ -47,7 +47,7 @@ import numpy as np
 from absl import app, flags
 from ml_collections import config_flags
 
-from tcjax import figures, files, protocol, scoring, tables
+from tcjax import figures, files, protocol, scoring, table2, tables
 from tcjax.cameras import Camera, num_cameras, scale_image
 from tcjax.formats import totalcapture as tc
 from tcjax.input import open_source
@@ -337,10 +337,19 @@ def make_pictures(
 
 
 @dataclasses.dataclass(frozen=True)
+class ActionScores:
+    """Table 2 of an action dataset (Human3.6M): the table, its claims, the frames scored."""
+
+    table: tables.Table
+    claims: dict[str, Any]
+    frames: dict[str, int]
+
+
+@dataclasses.dataclass(frozen=True)
 class Evaluation:
     """What ``evaluate`` wrote: the scores, the files by name, the pictures, the printed text."""
 
-    scores: Scores
+    scores: Scores | ActionScores
     files: dict[str, Path]
     pictures: list[Path]
     text: str
@@ -368,6 +377,12 @@ def evaluate(
     """
     workdir = Path(workdir)
     out = Path(out_dir) if out_dir is not None else Path("results") / workdir.resolve().name
+    found = scoring.prediction_files(workdir, split)
+    if len(found) == 1:
+        (name, path), = found.items()
+        arrays, _ = scoring.read_predictions_file(path)
+        if "action" in arrays:
+            return evaluate_actions(arrays, workdir, out, pictures, resamples, seed, name)
     scores = scoring.score(scoring.load_predictions(workdir, split), resamples, seed)
     made = make_pictures(scores.frames, out,
                          None if capture_root is None else Path(capture_root),
@@ -381,6 +396,59 @@ def evaluate(
                     for n, p in tables.write_tables(scores.table16, out / "joints16").items()}
     # metrics.json last: its presence marks a finished evaluation (the Makefile's stamp).
     written |= tables.write_tables(scores.table21, out)
+    return Evaluation(scores, written, made, text)
+
+
+def evaluate_actions(arrays: Mapping[str, np.ndarray], workdir: Path, out: Path,
+                     pictures: bool = True, resamples: int = scoring.BOOTSTRAP_RESAMPLES,
+                     seed: int = scoring.BOOTSTRAP_SEED, split: str = "test") -> Evaluation:
+    """Table 2 (``tcjax.table2``) of an action dataset's predictions file ``arrays`` (Human3.6M:
+    per frame its ``action``), its claims and two pictures (per-joint errors, the error over
+    one test take), written to ``out`` as ``evaluate``'s files are; frames where the truth or a
+    stream is not finite are left out (counted)."""
+    present = {s: arrays[s].astype(np.float64) for s in tables.STREAMS if s in arrays}
+    if not present:
+        raise ValueError(f"{workdir}: the {split} predictions hold no stream of {tables.STREAMS}")
+    truth = arrays["joints"].astype(np.float64)
+    keep = np.all(np.isfinite(truth), axis=(1, 2))
+    for a in present.values():
+        keep &= np.all(np.isfinite(a), axis=(1, 2))
+    if not keep.any():
+        raise ValueError(f"{workdir}: no {split} frame has finite truth and streams")
+    streams = {s: a[keep] for s, a in present.items()}
+    truth, actions = truth[keep], arrays["action"][keep].astype(str)
+    subjects, takes = arrays["subject"][keep], arrays["sequence"][keep].astype(str)
+    frames = {"scored": int(keep.sum()), "total": len(keep)}
+    scores = ActionScores(
+        table2.action_table(streams, truth, actions),
+        table2.claims(streams, truth, scoring.take_labels(subjects, takes), resamples, seed),
+        frames)
+    made = []
+    if pictures:
+        made.append(figures.plot_per_joint_errors(
+            streams, truth, out / "per_joint_errors.png",
+            joint_names=[f"joint {j}" for j in range(truth.shape[1])],
+            title=f"Per-joint MPJPE over {frames['scored']} test frames"))
+        subject, take = int(subjects[0]), str(takes[0])
+        rows = np.flatnonzero((subjects == subject) & (takes == take))
+        rows = rows[np.argsort(arrays["frame"][keep][rows], kind="stable")]
+        made.append(figures.plot_error_over_time(
+            {s: a[rows] for s, a in streams.items()}, truth[rows], out / "error_over_time.png",
+            arrays["frame"][keep][rows], title=f"Error over time, S{subject} {take}"))
+    text = "\n".join([
+        f"# Evaluation of {workdir}" + ("" if split == "test" else f", split {split}") + "\n",
+        f"{frames['scored']} of {frames['total']} test frames scored.\n",
+        f"## Table 2: MPJPE (mm) per action, {truth.shape[1]} joints; the paper's rows "
+        "as printed\n",
+        tables.format_table(scores.table, table2.COLUMNS, table2.HEADERS, table2.PAPER),
+        scoring.format_claims(scores.claims),
+        *(["Pictures:\n" + "".join(f"- {p}\n" for p in made)] if made else []),
+    ])
+    written = {"claims.json": files.write_json(out / "claims.json", scores.claims),
+               "evaluation.md": files.write_text(out / "evaluation.md", text)}
+    # metrics.json last: its presence marks a finished evaluation (the Makefile's stamp).
+    written |= tables.write_tables(scores.table, out, table2.COLUMNS, table2.HEADERS,
+                                   table2.PAPER)
     return Evaluation(scores, written, made, text)
 
 

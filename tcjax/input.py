@@ -36,38 +36,72 @@ import tensorflow_datasets as tfds
 
 from tcjax import files, protocol
 
-# The keys tcjax.input reads; their shapes and dtypes are tcjax.protocol.example_spec's (the code's
-# copy of docs/conventions.md), checked by kind because tfds returns scalars as Python numbers.
-_READ_KEYS = (
-    "subject", "frame", "num_frames", "volume_centre", "volume_extent", "imu_quat_wxyz",
-    "imu_bone_wxyz", "imu_ref_wxyz", "joints", "bone_offsets",
-)
+# The keys tcjax.input reads from every example; their shapes and dtypes are
+# tcjax.protocol.example_spec's (the code's copy of docs/conventions.md), checked by kind because
+# tfds returns scalars as Python numbers. J is the dataset's (the example's ``joints``).
+_READ_KEYS = ("subject", "frame", "num_frames", "volume_centre", "volume_extent", "joints")
+IMU_KEYS = ("imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "bone_offsets")
+"""What the IMU stream reads: a dataset has all of them (TotalCapture) or none (Human3.6M, whose
+examples carry no IMU: only the vision stages train on it)."""
+ACTION_KEYS = ("action", "subaction")
+"""An action dataset's take (Human3.6M): its canonical action name and sub-action number."""
 
 
 @functools.cache
-def _spec(volume_size: int) -> protocol.Spec:
-    return protocol.example_spec("pvh", volume_size)
+def _spec(volume_size: int, num_joints: int) -> protocol.Spec:
+    spec = protocol.example_spec("pvh", volume_size)
+    return spec | {k: ((num_joints, 3), spec[k][1]) for k in ("joints", "bone_offsets")}
+
+
+def has_imu(example: Mapping[str, Any]) -> bool:
+    """Whether ``example`` carries the IMU stream's inputs (``IMU_KEYS``)."""
+    return all(key in example for key in IMU_KEYS)
 
 
 def check_example(example: Mapping[str, Any], *, with_volume: bool = True) -> None:
     """Raises ValueError naming the key, expected and actual shape/dtype of a malformed example.
 
     Checks the keys tcjax.input reads (and ``volume`` when ``with_volume``) against the dataset's
-    spec: shapes exactly, dtypes by kind (integer, floating).
+    spec: shapes exactly, dtypes by kind (integer, floating); J is the example's. The IMU keys
+    are checked when the example has any of them (then it must have all), ``action`` and
+    ``subaction`` likewise.
     """
-    volume_size = np.shape(example["volume"])[0] if "volume" in example else 30
-    spec = _spec(volume_size)
-    for key in (*_READ_KEYS, "sequence", *(("volume",) if with_volume else ())):
+    for key in ("joints", "sequence", *_READ_KEYS):
         if key not in example:
             raise ValueError(f"example: missing key {key!r}; has {sorted(example)}")
-        if key == "sequence":
-            continue
+    joints_shape = np.shape(example["joints"])
+    if len(joints_shape) != 2 or joints_shape[1] != 3:
+        raise ValueError(f"example['joints']: expected shape (J, 3), got {joints_shape}")
+    volume_size = np.shape(example["volume"])[0] if "volume" in example else 30
+    spec = _spec(volume_size, joints_shape[0])
+    optional = [group for group in (IMU_KEYS, ACTION_KEYS)
+                if any(key in example for key in group)]
+    for group in optional:
+        for key in group:
+            if key not in example:
+                raise ValueError(f"example: has {[k for k in group if k in example]} but not "
+                                 f"{key!r}: expected all of {group} or none")
+    numeric = [*_READ_KEYS, *(IMU_KEYS if IMU_KEYS in optional else ()),
+               *(("volume",) if with_volume else ())]
+    for key in numeric:
+        if key not in example:
+            raise ValueError(f"example: missing key {key!r}; has {sorted(example)}")
         shape, dtype = spec[key]
         value = np.asarray(example[key])
         kind = np.uint8 if dtype == np.uint8 else np.integer if dtype.kind == "i" else np.floating
         if value.shape != shape or not np.issubdtype(value.dtype, kind):
             raise ValueError(f"example[{key!r}]: expected shape {shape} of {dtype}, "
                              f"got {value.shape} {value.dtype}")
+
+
+def take_name(example: Mapping[str, Any]) -> str:
+    """The example's take within its subject, as validation takes, folds and tables name it:
+    its ``sequence`` ('walking2'); for an action dataset, ``'<action> <subaction>'``
+    ('Directions 2'), because Human3.6M's file names for the same take differ between subjects
+    ('TakingPhoto 1' / 'Photo 1', docs/human36m.md)."""
+    if all(key in example for key in ACTION_KEYS):
+        return f"{_as_str(example['action'])} {int(example['subaction'])}"
+    return _as_str(example["sequence"])
 
 
 def _as_str(value: Any) -> str:
@@ -167,20 +201,23 @@ class VolumeRecord(grain.transforms.Map):
 
 
 class FrameRecord(grain.transforms.Map):
-    """Example → its index, ground truth, centre and IMU readings (everything but the volume)."""
+    """Example → its index (subject, take, frame), ground truth, centre, and the IMU readings
+    and action when it has them (everything but the volume)."""
 
     def map(self, example: dict[str, Any]) -> dict[str, np.ndarray]:
         check_example(example, with_volume=False)
         record = {
             "subject": np.int32(example["subject"]),
-            "sequence": np.asarray(_as_str(example["sequence"])),
+            "sequence": np.asarray(take_name(example)),
             "frame": np.int32(example["frame"]),
             "num_frames": np.int32(example["num_frames"]),
             "centre": np.asarray(example["volume_centre"], np.float32),
         }
         record["joints"] = np.asarray(example["joints"], np.float32)
-        for key in ("imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "bone_offsets"):
-            record[key] = np.asarray(example[key], np.float32)
+        if has_imu(example):
+            record |= {key: np.asarray(example[key], np.float32) for key in IMU_KEYS}
+        if "action" in example:
+            record["action"] = np.asarray(_as_str(example["action"]))
         return record
 
 
@@ -356,12 +393,6 @@ class FrameArrays:
         return len(self["frame"])
 
 
-_FRAME_FIELDS = (
-    "subject", "sequence", "frame", "num_frames", "centre", "joints",
-    "imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "bone_offsets",
-)
-
-
 def cache_frames(
     source: Sequence[dict[str, Any]],
     cache: FrameArrays,
@@ -369,7 +400,8 @@ def cache_frames(
     batch_size: int = 256,
     worker_count: int = 0,
 ) -> None:
-    """Stores one pass of ``source``'s per-frame fields (all but the volume) in ``cache``.
+    """Stores one pass of ``source``'s per-frame fields (``FrameRecord``: all but the volume) in
+    ``cache``, one ``.npy`` per field.
 
     Skipped when the cache already holds them; the ``frame`` array is written last, so its
     presence marks a complete pass. A cache with another number of frames than ``source`` was
@@ -385,15 +417,16 @@ def cache_frames(
         return
     loader = ordered_batches(source, [FrameRecord()], batch_size=batch_size,
                              worker_count=worker_count)
-    parts: dict[str, list[np.ndarray]] = {name: [] for name in _FRAME_FIELDS}
+    parts: dict[str, list[np.ndarray]] = {}
     for batch in loader:
-        for name in _FRAME_FIELDS:
-            parts[name].append(np.asarray(batch[name]))
-    if not parts["frame"]:
+        for name, value in batch.items():
+            parts.setdefault(name, []).append(np.asarray(value))
+    if not parts:
         raise ValueError("source: the split is empty")
-    for name in sorted(_FRAME_FIELDS, key=lambda name: name == "frame"):
+    text = ("sequence", "action")
+    for name in sorted(parts, key=lambda name: name == "frame"):
         array = np.concatenate(parts[name])
-        cache.put(name, array.astype(str) if name == "sequence" else array)
+        cache.put(name, array.astype(str) if name in text else array)
 
 
 class WindowSource:

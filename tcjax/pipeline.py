@@ -63,7 +63,16 @@ from tcjax import input as tcinput
 from tcjax import workdir as tcworkdir
 from tcjax.models.conv3d import CONV_IMPLS
 from tcjax.models.pvh_net import KERNEL_INITS
-from tcjax.stages import OPTIMIZERS, SECTIONS, STAGES, WRITERS, Stage, Stream, parse_stages
+from tcjax.stages import (
+    OPTIMIZERS,
+    SECTIONS,
+    STAGES,
+    WRITERS,
+    Stage,
+    Stream,
+    needs_imu,
+    parse_stages,
+)
 from tcjax.trainer import Data, best_step, fit, load_state, make_mesh
 
 SourceFn = Callable[[str], Sequence[Any]]
@@ -239,6 +248,28 @@ def _open_sources(config: ml_collections.ConfigDict, source_fn: SourceFn
     return sources
 
 
+def runnable_stages(selected: Sequence[Stage], with_imu: bool) -> tuple[Stage, ...]:
+    """The ``selected`` runs that the data can train: all of them when its examples carry IMU
+    readings; else those that need no IMU stream (``lstm`` then trains ``lstm_pvh`` alone).
+
+    Raises ValueError when that leaves a selected section with no run (``fusion`` on a dataset
+    without IMUs), naming ``config.stages``.
+    """
+    if with_imu:
+        return tuple(selected)
+    kept = tuple(stage for stage in selected if not needs_imu(stage))
+    lost = [s for s in dict.fromkeys(stage.section for stage in selected)
+            if s not in {stage.section for stage in kept}]
+    if lost:
+        raise ValueError(f"stages: {lost} need the IMU stream, and the dataset's examples have "
+                         "no IMU readings (a vision-only dataset, e.g. human36m): select pvh "
+                         "and lstm only")
+    skipped = [stage.name for stage in selected if stage not in kept]
+    if skipped:
+        logger.info("the dataset has no IMU readings: %s not trained", ", ".join(skipped))
+    return kept
+
+
 class _Pipeline:
     """The splits of one workdir, their frame caches, the tasks, and every stream's estimates."""
 
@@ -257,6 +288,9 @@ class _Pipeline:
             tcinput.cache_frames(self.sources[split], self.frames[split],
                                  batch_size=config.data.cache_batch_size, worker_count=self.workers)
         train = self.frames[self.train_split]
+        self.with_imu = train.has(tcinput.IMU_KEYS[0])
+        # The runs this data can train (a dataset without IMUs: the vision stages alone).
+        self.stages = tuple(s for s in STAGES if self.with_imu or not needs_imu(s))
         data = config.data
         self.held_out = folds.validation_mask(train.index(), train["num_frames"][:],
                                               data.val_rule, data.val_takes, data.val_fraction)
@@ -292,8 +326,8 @@ class _Pipeline:
     def read_later(self, stage: Stage) -> bool:
         """Whether a training input reads ``stage``'s stream: a later stage's, or the IMU
         stream's when it is placed on vision."""
-        read = {r for s in STAGES for r in s.reads}
-        if self.config.imu.placement == "vision":
+        read = {r for s in self.stages for r in s.reads}
+        if self.with_imu and self.config.imu.placement == "vision":
             read.add(Stream.PVH)
         return stage.writes in read
 
@@ -423,13 +457,14 @@ class _Pipeline:
 
     def write_predictions(self) -> list[Path]:
         """``predictions/<split>.npz`` for each evaluation split: index, ground truth, ``imu``
-        (placed on vision: once ``pvh`` is trained), every stream whose run has been trained,
-        ``average`` (the mean of the two TSP streams), ``mean_pose``, and ``cameras`` (C,) the
-        camera numbers of the split's examples."""
-        trained = [stage.writes for stage in STAGES
+        (when the data has IMUs; placed on vision: once ``pvh`` is trained), every stream whose
+        run has been trained, ``average`` (the mean of the two TSP streams), ``mean_pose``,
+        ``cameras`` (C,) the camera numbers of the split's examples, and ``action`` when the
+        examples have one (Human3.6M)."""
+        trained = [stage.writes for stage in self.stages
                    if best_step(self.workdir / stage.name) is not None]
         needs_vision = self.config.imu.placement == "vision"
-        imu_ready = not needs_vision or Stream.PVH in trained
+        imu_ready = self.with_imu and (not needs_vision or Stream.PVH in trained)
         available = [*([Stream.IMU] if imu_ready else []), *trained]
         written = []
         for split in self.eval_splits:
@@ -443,6 +478,8 @@ class _Pipeline:
             # The views the vision stream saw on this split (a camera protocol tests on others).
             arrays["cameras"] = np.asarray(protocol.camera_numbers(self.sources[split][0]),
                                            np.int32)
+            if frames.has("action"):
+                arrays["action"] = frames["action"][:]
             written.append(files.write_npz(self.workdir / "predictions" / f"{split}.npz", **arrays))
         return written
 
@@ -484,8 +521,9 @@ def train_and_evaluate(
     if source_fn is None:
         def source_fn(split: str) -> Sequence[Any]:
             return tcinput.open_source(config.data.name, split, config.data.data_dir)
-    selected = parse_stages(config.stages)
     sources = _open_sources(config, source_fn)
+    selected = runnable_stages(parse_stages(config.stages),
+                               tcinput.has_imu(sources[config.data.train_split][0]))
     pipe = _start_pipeline(config, workdir, sources)
     init_key, data_key, loop_key = jax.random.split(jax.random.key(config.seed), 3)
     summary_path = workdir / "summary.json"

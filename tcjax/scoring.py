@@ -167,7 +167,7 @@ def prediction_files(workdir: Path, split: str | None = None) -> dict[str, Path]
     return found
 
 
-def _read_npz(path: Path) -> tuple[dict[str, np.ndarray], int]:
+def read_predictions_file(path: Path) -> tuple[dict[str, np.ndarray], int]:
     """The arrays of one predictions file, checked; and its frame count."""
     with np.load(path, allow_pickle=False) as npz:
         arrays = {k: npz[k] for k in npz.files}
@@ -199,7 +199,7 @@ def load_predictions(workdir: str | Path, split: str | None = None) -> Predictio
     alone, as ``prediction_files``), streams that some file lacks left out with a logged line
     naming the stage that makes them."""
     files = prediction_files(Path(workdir), split)
-    parts = {split: _read_npz(path) for split, path in files.items()}
+    parts = {split: read_predictions_file(path) for split, path in files.items()}
     present = [s for s in STREAMS if all(s in arrays for arrays, _ in parts.values())]
     for stream in STREAMS:
         if stream not in present:

@@ -208,6 +208,13 @@ UNTRAINED: tuple[Stream, ...] = (Stream.IMU, Stream.MEAN_POSE)
 """The streams no run writes: the pipeline computes them, so they are always available."""
 
 
+def needs_imu(stage: Stage) -> bool:
+    """Whether ``stage`` reads the IMU stream, directly or through a stream it reads (the fusion
+    layer reads ``imu_tsp``): it cannot train on a dataset without IMUs (Human3.6M)."""
+    return any(read is Stream.IMU or (read in WRITERS and needs_imu(WRITERS[read]))
+               for read in stage.reads)
+
+
 def parse_stages(sections: Sequence[str]) -> tuple[Stage, ...]:
     """The runs of the named sections (e.g. ``("fusion", "pvh")``), in training order.
 

@@ -95,8 +95,9 @@ def check_predictions(
     return checked, truth
 
 
-def _check_table(table: Mapping[str, Mapping[str, float]]) -> Table:
-    """``table`` with rows in ``STREAMS`` order and exactly ``COLUMNS`` each; ValueError else."""
+def _check_table(table: Mapping[str, Mapping[str, float]],
+                 columns: Sequence[str] = COLUMNS) -> Table:
+    """``table`` with rows in ``STREAMS`` order and exactly ``columns`` each; ValueError else."""
     unknown = [s for s in table if s not in STREAMS]
     if unknown:
         raise ValueError(f"table: unknown streams {unknown}; expected some of {STREAMS}")
@@ -104,9 +105,10 @@ def _check_table(table: Mapping[str, Mapping[str, float]]) -> Table:
     for s in STREAMS:
         if s not in table:
             continue
-        if tuple(table[s]) != COLUMNS:
-            raise ValueError(f"table[{s!r}]: expected columns {COLUMNS}, got {tuple(table[s])}")
-        out[s] = {c: float(table[s][c]) for c in COLUMNS}
+        if tuple(table[s]) != tuple(columns):
+            raise ValueError(f"table[{s!r}]: expected columns {tuple(columns)}, got "
+                             f"{tuple(table[s])}")
+        out[s] = {c: float(table[s][c]) for c in columns}
     return out
 
 
@@ -188,51 +190,62 @@ def _cell(mm: float) -> str:
     return "–" if math.isnan(mm) else f"{mm:.1f}"
 
 
-def format_table(table: Mapping[str, Mapping[str, float]]) -> str:
-    """Markdown of a ``paper_table``: one row per stream (display names), ``COLUMNS`` in mm with
-    one decimal, ``–`` where a column has no frames. Ends with a newline."""
-    table = _check_table(table)
+def format_table(table: Mapping[str, Mapping[str, float]], columns: Sequence[str] = COLUMNS,
+                 headers: Sequence[str] | None = None,
+                 reference: Mapping[str, Sequence[float]] | None = None) -> str:
+    """Markdown of a ``paper_table`` (or any table of ``columns``): one row per stream (display
+    names), in mm with one decimal, ``–`` where a column has no frames; ``headers``: the
+    columns' titles (default their names); ``reference``: more rows after them, ``{label:
+    values in column order}`` (a paper's published numbers). Ends with a newline."""
+    table = _check_table(table, columns)
     lines = [
-        "| MPJPE (mm) | " + " | ".join(COLUMNS) + " |",
-        "| --- |" + " ---: |" * len(COLUMNS),
+        "| MPJPE (mm) | " + " | ".join(headers or columns) + " |",
+        "| --- |" + " ---: |" * len(columns),
     ]
     for stream, row in table.items():
-        cells = " | ".join(_cell(row[c]) for c in COLUMNS)
+        cells = " | ".join(_cell(row[c]) for c in columns)
         lines.append(f"| {STREAM_NAMES[stream]} | {cells} |")
+    for label, values in (reference or {}).items():
+        lines.append(f"| {label} | " + " | ".join(_cell(v) for v in values) + " |")
     return "\n".join(lines) + "\n"
 
 
-def table_to_json(table: Mapping[str, Mapping[str, float]]) -> dict[str, dict[str, float | None]]:
+def table_to_json(table: Mapping[str, Mapping[str, float]], columns: Sequence[str] = COLUMNS
+                  ) -> dict[str, dict[str, float | None]]:
     """The ``metrics.json`` object: ``{stream: {column: mm}}`` with NaN → None (JSON null)."""
     return {
         s: {c: None if math.isnan(v) else v for c, v in row.items()}
-        for s, row in _check_table(table).items()
+        for s, row in _check_table(table, columns).items()
     }
 
 
-def _table_csv(table: Table) -> str:
+def _table_csv(table: Table, columns: Sequence[str]) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["stream", *COLUMNS])
+    writer.writerow(["stream", *columns])
     for stream, row in table.items():
         # repr-exact floats for machines; an empty cell where there were no frames.
-        writer.writerow([stream, *("" if math.isnan(row[c]) else repr(row[c]) for c in COLUMNS)])
+        writer.writerow([stream, *("" if math.isnan(row[c]) else repr(row[c]) for c in columns)])
     return buf.getvalue()
 
 
 def write_tables(
-    table: Mapping[str, Mapping[str, float]], out_dir: files.PathLike
+    table: Mapping[str, Mapping[str, float]], out_dir: files.PathLike,
+    columns: Sequence[str] = COLUMNS, headers: Sequence[str] | None = None,
+    reference: Mapping[str, Sequence[float]] | None = None,
 ) -> dict[str, Path]:
-    """Writes ``table.md``, ``table.csv`` and ``metrics.json`` into ``out_dir`` (made if needed).
+    """Writes ``table.md`` (``format_table`` with ``headers`` and ``reference`` rows),
+    ``table.csv`` and ``metrics.json`` into ``out_dir`` (made if needed).
 
     Returns ``{file name: path}``. ``metrics.json`` is ``table_to_json(table)``; the CSV has a
-    ``stream`` column (the ``STREAMS`` key) and ``COLUMNS`` in mm, empty where NaN.
+    ``stream`` column (the ``STREAMS`` key) and ``columns`` in mm, empty where NaN.
     """
-    checked = _check_table(table)
+    checked = _check_table(table, columns)
     out = Path(out_dir)
     contents = {
-        "table.md": format_table(checked),
-        "table.csv": _table_csv(checked),
-        "metrics.json": json.dumps(table_to_json(checked), indent=2, allow_nan=False) + "\n",
+        "table.md": format_table(checked, columns, headers, reference),
+        "table.csv": _table_csv(checked, columns),
+        "metrics.json": json.dumps(table_to_json(checked, columns), indent=2,
+                                   allow_nan=False) + "\n",
     }
     return {name: files.write_text(out / name, text) for name, text in contents.items()}

@@ -82,3 +82,31 @@ class FakeCapture:
             "camera_t": np.zeros((8, 3), np.float32),
             "camera_image_hw": np.int32([270, 480]),
         }
+
+
+class FakeActionCapture:
+    """A vision-only action dataset (the human36m builder's shape): ``FakeCapture``'s frames
+    with the first ``num_joints`` joints, no IMU keys, four cameras, and each take's canonical
+    ``action`` and ``subaction`` beside its file stem ``sequence`` (which, as in Human3.6M,
+    differs from the action's name for some subjects)."""
+
+    def __init__(self, subjects=(1, 5), takes=(("Walking", 1), ("Eating", 2)), num_frames=8,
+                 num_joints=17, seed=0):
+        self.stems = {(a, n): f"{'TakingPhoto' if a == 'Photo' else a} {n}" for a, n in takes}
+        self.takes = {stem: take for take, stem in self.stems.items()}
+        self.frames = FakeCapture(subjects, tuple(self.stems.values()), num_frames, seed)
+        self.num_joints = num_joints
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int) -> dict:
+        example = self.frames[i]
+        action, subaction = self.takes[example["sequence"].decode()]
+        out = {k: v for k, v in example.items()
+               if not k.startswith("imu_") and k not in ("bone_offsets", "joint_quat_wxyz")}
+        out["joints"] = example["joints"][: self.num_joints]
+        for key in ("camera_numbers", "camera_intrinsics", "camera_dist", "camera_R",
+                    "camera_t"):
+            out[key] = example[key][:4]
+        return out | {"action": action.encode(), "subaction": np.int32(subaction)}
