@@ -446,3 +446,114 @@ def plot_volume_projections(
         volume_NxNxN, centre_3, extent, truth_Jx3, estimate_Jx3, parents, title
     )
     return save_figure(fig, path)
+
+
+# --- Tri-CPM: detections per view and the rejection ----------------------------------------------
+
+INLIER_BGR = (0, 200, 0)
+"""A detection the triangulation kept (BGR green)."""
+REJECTED_BGR = (0, 0, 255)
+"""A detection the sigmoid rejection dropped (BGR red)."""
+
+
+def _detection_tile(image_HxWx3: np.ndarray, uv_Jx2: np.ndarray, conf_J: np.ndarray,
+                    inlier_J: np.ndarray, scale: float, text: str) -> np.ndarray:
+    """One view: the frame scaled by ``scale``, each detection a disc whose radius grows with
+    its confidence, green when kept, a red cross when rejected; ``text`` and the kept count."""
+    h, w = image_HxWx3.shape[:2]
+    tile = cv2.resize(image_HxWx3, (round(w * scale), round(h * scale)),
+                      interpolation=cv2.INTER_AREA)
+    for uv, conf, kept in zip(uv_Jx2, conf_J, inlier_J, strict=True):
+        if not (np.all(np.isfinite(uv)) and conf > 0):
+            continue
+        centre = tuple(int(v) for v in np.round(uv * scale * (1 << _SUBPIXEL_BITS)))
+        radius = int((2 + 4 * float(np.clip(conf, 0, 1))) * (1 << _SUBPIXEL_BITS))
+        if kept:
+            cv2.circle(tile, centre, radius, INLIER_BGR, 2, cv2.LINE_AA, _SUBPIXEL_BITS)
+        else:
+            d = radius
+            for sign in (1, -1):
+                cv2.line(tile, (centre[0] - d, centre[1] - sign * d),
+                         (centre[0] + d, centre[1] + sign * d), REJECTED_BGR, 2, cv2.LINE_AA,
+                         _SUBPIXEL_BITS)
+    label = f"{text}  kept {int(np.sum(inlier_J))}/{len(inlier_J)}"
+    if not np.any(inlier_J):
+        label += "  REJECTED"
+    cv2.putText(tile, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return tile
+
+
+def draw_detections_on_frames(
+    images_CxHxWx3: np.ndarray,
+    uv_CxJx2: np.ndarray,
+    confidence_CxJ: np.ndarray,
+    inliers_CxJ: np.ndarray,
+    path: files.PathLike,
+    labels_C: Sequence[str] | None = None,
+    tile_width: int = 360,
+) -> Path:
+    """One frame's 2-D detections on each of its C views, in a row of tiles (a PNG).
+
+    ``uv_CxJx2``: full-image pixels (u = column, v = row; pixel centres at integers, as
+    ``tcjax.cameras.project``); ``confidence_CxJ`` in [0, 1] (the disc's size);
+    ``inliers_CxJ``: the views the triangulation kept per joint (``Triangulation.inliers``):
+    kept detections are green circles, rejected ones red crosses, and a view with none kept is
+    labelled REJECTED. ``labels_C``: each tile's text (default ``cam 1``…).
+    """
+    images = np.asarray(images_CxHxWx3)
+    if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
+        raise ValueError(f"images_CxHxWx3: expected uint8 (C, H, W, 3) BGR, got {images.dtype} "
+                         f"{images.shape}")
+    C = images.shape[0]
+    uv = np.asarray(uv_CxJx2, np.float64)
+    conf, inliers = np.asarray(confidence_CxJ, np.float64), np.asarray(inliers_CxJ, bool)
+    if uv.ndim != 3 or uv.shape[::2] != (C, 2) or conf.shape != uv.shape[:2] \
+            or inliers.shape != uv.shape[:2]:
+        raise ValueError(f"uv_CxJx2, confidence_CxJ, inliers_CxJ: expected shapes ({C}, J, 2), "
+                         f"({C}, J), ({C}, J); got {uv.shape}, {conf.shape}, {inliers.shape}")
+    labels = [f"cam {c + 1}" for c in range(C)] if labels_C is None else list(labels_C)
+    if len(labels) != C:
+        raise ValueError(f"labels_C: expected {C} labels, got {len(labels)}")
+    scale = min(1.0, tile_width / images.shape[2])
+    grid = np.concatenate([_detection_tile(images[c], uv[c], conf[c], inliers[c], scale,
+                                           labels[c]) for c in range(C)], axis=1)
+    ok, png = cv2.imencode(".png", grid)
+    if not ok:
+        raise RuntimeError(f"OpenCV could not encode the detections for {path}")
+    return files.write_bytes(path, png.tobytes())
+
+
+def rejection_figure(reprojection_px: np.ndarray, weights: np.ndarray, a: float, b: float,
+                     title: str = "Re-projection error against the sigmoid weight"
+                     ) -> tuple[Figure, Axes]:
+    """The paper's error metric ``E = 1 / (1 + exp(a·x + b))`` as a curve over re-projection
+    errors x (px), and the detections' (error, confidence · E) as points: where the curve
+    crosses ½ (x = −b/a) a view stops counting as an inlier. Non-finite errors are left out."""
+    err = np.asarray(reprojection_px, np.float64).reshape(-1)
+    w = np.asarray(weights, np.float64).reshape(-1)
+    if err.shape != w.shape:
+        raise ValueError(f"weights: expected one per error ({err.shape}), got {w.shape}")
+    ok = np.isfinite(err) & np.isfinite(w)
+    half = -b / a
+    x_max = max(4.0 * half, float(np.quantile(err[ok], 0.99)) if ok.any() else 0.0, 1.0)
+    x = np.linspace(0.0, x_max, 200)
+    fig = _new_figure(5.0, 3.2)
+    ax = fig.add_subplot()
+    ax.scatter(np.minimum(err[ok], x_max), w[ok], s=4, alpha=0.3, color="#1f77b4",
+               label=f"detections ({int(ok.sum())}; confidence · E)")
+    ax.plot(x, 1.0 / (1.0 + np.exp(a * x + b)), color="#d62728", label=f"E (a={a:g}, b={b:g})")
+    ax.axvline(half, color="#7f7f7f", linestyle=":", label=f"E = ½ at {half:.1f} px")
+    ax.set_xlabel("re-projection error (px)")
+    ax.set_ylabel("weight")
+    ax.set_ylim(-0.02, 1.02)
+    _legend_above(fig, ax, title, 3)
+    return fig, ax
+
+
+def plot_rejection(reprojection_px: np.ndarray, weights: np.ndarray, a: float, b: float,
+                   path: files.PathLike, title: str = "Re-projection error against the "
+                   "sigmoid weight") -> Path:
+    """``rejection_figure`` as a PNG at ``path``."""
+    fig, _ = rejection_figure(reprojection_px, weights, a, b, title)
+    return save_figure(fig, path)
