@@ -105,6 +105,22 @@ def base_config() -> ml_collections.ConfigDict:
         model=dict(hidden_size=64, residual=True),
         train=train_config(learning_rate=1e-4),
     ))
+    # Tri-CPM (§4.1; selected by config.stages' "tricpm"): Wei et al.'s CPM at their size
+    # (tcjax.models.cpm.PAPER_SIZE, 368-px crops of the builder's crops config), its beliefs'
+    # Gaussians of 7 px, and the paper's rejection E = 1 / (1 + exp(a·x + b)) on re-projection
+    # errors x in full-image pixels. The paper gives neither a nor b, nor the CPM's optimiser:
+    # ours are half weight at 40 px of a 1920-px frame, falling off over about 40 px, and Adam.
+    config.cpm = ml_collections.ConfigDict(dict(
+        dataset="total_capture/crops",
+        model=dict(num_stages=6, trunk_features=(128, 128, 128), trunk_kernels=(9, 9, 9),
+                   image_features=32, image_kernel=5, stage1_features=(512, 512),
+                   stage1_kernels=(9, 1), stage_features=(128, 128, 128, 128),
+                   stage_kernels=(11, 11, 11, 1), pool_window=3, centre_sigma_px=21.0),
+        sigma_px=7.0,
+        a=0.1,
+        b=-4.0,
+        train=train_config(optimizer="adam", learning_rate=1e-4),
+    ))
     return config
 
 
@@ -116,7 +132,11 @@ def shrink_to_runlocal(config: ml_collections.ConfigDict) -> None:
     config.pvh.model.update(conv_features=(2, 2, 2, 2), fc_features=(8, 8), conv_impl="xla")
     config.lstm.model.update(hidden_size=4)
     config.fusion.model.update(hidden_size=4)
+    config.cpm.model.update(num_stages=2, trunk_features=(2, 2, 2), trunk_kernels=(3, 3, 3),
+                            image_features=2, image_kernel=3, stage1_features=(2,),
+                            stage1_kernels=(1,), stage_features=(2,), stage_kernels=(3,),
+                            pool_window=2, centre_sigma_px=None)
     config.data.worker_count = 0
-    for stage in ("pvh", "lstm", "fusion"):
+    for stage in ("pvh", "lstm", "fusion", "cpm"):
         config[stage].train.update(batch_size=2, eval_batch_size=4, num_steps=2,
                                    eval_every_steps=2, log_every_steps=1)

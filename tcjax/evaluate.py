@@ -30,6 +30,11 @@ Writes into ``--out`` (default ``results/<workdir name>``):
                                        for the videos and the tfds dataset for the cameras)
   pvh_volume.png                       a PVH volume's max-projections with joints (needs the
                                        tfds dataset)
+  tri_cpm_rejection.png                Tri-CPM's re-projection errors against the paper's
+                                       sigmoid weight over the pictured test take (needs the
+                                       trained CPM, --config and the crops dataset)
+  tri_cpm_views.png                    one frame's CPM detections on its views, kept ones
+                                       green, rejected ones red (needs --capture too)
 A picture this run could not make (no capture, no dataset) is removed if an earlier run left one,
 so the folder shows one run; ``--nopictures`` makes none and leaves earlier ones alone.
 """
@@ -43,14 +48,16 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 from absl import app, flags
+from flax import nnx
 from ml_collections import config_flags
 
-from tcjax import figures, files, protocol, scoring, table2, tables
+from tcjax import figures, files, protocol, scoring, stages, table2, tables, trainer, tricpm
 from tcjax.cameras import Camera, num_cameras, scale_image
 from tcjax.formats import totalcapture as tc
-from tcjax.input import open_source
+from tcjax.input import CropFrameSource, open_source
 from tcjax.protocol import SEEN_SUBJECTS
 from tcjax.scoring import Predictions, Scores
 from tcjax.tables import STREAM_NAMES
@@ -71,6 +78,8 @@ PICTURES: tuple[str, ...] = (
     "error_over_time.png",
     "skeletons_on_frames.png",
     "pvh_volume.png",
+    "tri_cpm_views.png",
+    "tri_cpm_rejection.png",
 )
 # How close (metres) the capture's ground truth must be to the predictions' to trust the frames.
 _GT_MATCH_M = 1e-3
@@ -294,6 +303,66 @@ def _plot_volume(one: Predictions, mid: int, estimate: str, example: Mapping[str
         title=f"PVH of {label} #{int(one.frame_N[mid])}, {STREAM_NAMES[estimate]} in red")
 
 
+def tricpm_detections(workdir: Path, config: Any, crops: Source, rows: np.ndarray
+                      ) -> tuple[np.ndarray, Any]:
+    """The trained CPM's (``<workdir>/cpm``, best checkpoint) detections ``(F, C, J, 3)``
+    (full-image u, v and confidence) of the crops examples ``rows``, and their triangulation
+    (tcjax.tricpm) with the config's ``cpm.a``, ``cpm.b``."""
+    records = CropFrameSource(crops, rows)
+    batch = {k: np.stack([records[i][k] for i in range(len(records))]) for k in records[0]}
+    task = stages.cpm_task(config.cpm, batch["targets"].shape[1])
+    fitted, state, _ = trainer.load_state(task, workdir / "cpm", trainer.make_mesh())
+    model = nnx.merge(fitted.eval_graph, state.params, state.rest)
+    found = jax.jit(lambda c, b: tricpm.detect(model, c, b))(batch["crops"], batch["boxes"])
+    result = tricpm.triangulate_frames(tricpm.cameras_of_batch(batch), found, config.cpm.a,
+                                       config.cpm.b)
+    return np.asarray(found), jax.tree.map(np.asarray, result)
+
+
+def _tricpm_pictures(one: Predictions, workdir: Path, config: Any, crops_source_fn: SourceFn,
+                     capture_root: Path | None, out_dir: Path) -> list[Path]:
+    """``tri_cpm_views.png`` (one frame's detections on its views, kept and rejected) and
+    ``tri_cpm_rejection.png`` (re-projection errors against the sigmoid weight over the shown
+    sequence) when the workdir has a trained CPM; none (logged) else."""
+    cache = workdir / "cache" / "crops" / str(one.split_N[0])
+    if not (workdir / "cpm" / "checkpoints").is_dir() or not (cache / "frame.npy").exists():
+        return []
+    subject, sequence = int(one.subject_N[0]), str(one.sequence_N[0])
+    index = {(int(s), str(q).lower(), int(f)): row for row, (s, q, f) in enumerate(zip(
+        np.load(cache / "subject.npy"), np.load(cache / "sequence.npy"),
+        np.load(cache / "frame.npy"), strict=True))}
+    keys = [(subject, sequence, int(f)) for f in one.frame_N]
+    rows = np.array([index[k] for k in keys if k in index], np.int64)
+    if not len(rows):
+        logger.warning("no Tri-CPM picture: the crops dataset has no frame of S%d %s",
+                       subject, sequence)
+        return []
+    crops = crops_source_fn(str(one.split_N[0]))
+    found, result = tricpm_detections(workdir, config, crops, rows)
+    made = [figures.plot_rejection(
+        result.reprojection_px, result.weights, config.cpm.a, config.cpm.b,
+        out_dir / "tri_cpm_rejection.png",
+        title=f"Tri-CPM: re-projection error against the sigmoid weight, S{subject} {sequence}")]
+    mid = len(rows) // 2
+    frame = int(np.load(cache / "frame.npy")[rows[mid]])
+    example = crops[int(rows[mid])]
+    if capture_root is not None:
+        truth = one.truth_NxJx3[list(one.frame_N).index(frame)][None]
+        got = capture_frames(capture_root, subject, sequence, np.array([frame]), truth,
+                             int(one.frame_N.max()) + 1, protocol.cameras_from_example(example),
+                             protocol.camera_numbers(example), num_shown=8)
+        if got is not None:
+            images, _, numbers = got
+            views = [protocol.camera_numbers(example).index(k) for k in numbers]
+            inliers = result.inliers[mid].swapaxes(0, 1)[views]
+            made.append(figures.draw_detections_on_frames(
+                images[0], found[mid, views, :, :2], found[mid, views, :, 2], inliers,
+                out_dir / "tri_cpm_views.png",
+                labels_C=[f"S{subject} {sequence} #{frame} cam {k}" if i == 0 else f"cam {k}"
+                          for i, k in enumerate(numbers)]))
+    return made
+
+
 def _remove_stale_pictures(out_dir: Path, made: Sequence[Path]) -> None:
     for name in PICTURES:
         stale = out_dir / name
@@ -307,9 +376,14 @@ def make_pictures(
     out_dir: Path,
     capture_root: Path | None = None,
     source_fn: SourceFn | None = None,
+    workdir: Path | None = None,
+    config: Any = None,
+    crops_source_fn: SourceFn | None = None,
 ) -> list[Path]:
     """Writes the pictures of the module docstring for the scored frames ``preds``; returns their
-    paths. A picture that cannot be made (no capture, no dataset) is logged and skipped."""
+    paths. A picture that cannot be made (no capture, no dataset) is logged and skipped. The
+    Tri-CPM pictures need the ``workdir`` with its trained CPM, the experiment ``config`` and
+    the crops dataset (``crops_source_fn``)."""
     paths: list[Path | None] = [figures.plot_per_joint_errors(
         preds.streams, preds.truth_NxJx3, out_dir / "per_joint_errors.png",
         title=f"Per-joint MPJPE over {len(preds)} test frames")]
@@ -328,6 +402,8 @@ def make_pictures(
         paths.append(_draw_on_camera_frames(one, estimate, capture_root, example, out_dir))
     if example is not None:
         paths.append(_plot_volume(one, mid, estimate, example, label, out_dir))
+    if None not in (workdir, config, crops_source_fn):
+        paths += _tricpm_pictures(one, workdir, config, crops_source_fn, capture_root, out_dir)
     made = [p for p in paths if p is not None]
     _remove_stale_pictures(out_dir, made)
     return made
@@ -364,6 +440,8 @@ def evaluate(
     resamples: int = scoring.BOOTSTRAP_RESAMPLES,
     seed: int = scoring.BOOTSTRAP_SEED,
     split: str | None = None,
+    config: Any = None,
+    crops_source_fn: SourceFn | None = None,
 ) -> Evaluation:
     """Scores the test predictions of ``workdir`` and writes tables and pictures to ``out_dir``
     (default ``results/<workdir name>``); see the module docstring.
@@ -386,7 +464,7 @@ def evaluate(
     scores = scoring.score(scoring.load_predictions(workdir, split), resamples, seed)
     made = make_pictures(scores.frames, out,
                          None if capture_root is None else Path(capture_root),
-                         source_fn) if pictures else []
+                         source_fn, workdir, config, crops_source_fn) if pictures else []
     text = format_evaluation(scores, workdir, made, split or "test")
     written = {"extra_metrics.json": files.write_json(out / "extra_metrics.json", scores.extra),
                "claims.json": files.write_json(out / "claims.json", scores.claims),
@@ -496,7 +574,9 @@ def _evaluate_flags(flag_values: flags.FlagValues) -> int:
                           flag_values["capture"].value,
                           tfds_source_fn(name, data_dir) if draw else None, draw,
                           flag_values["bootstrap_resamples"].value,
-                          flag_values["bootstrap_seed"].value, flag_values["split"].value)
+                          flag_values["bootstrap_seed"].value, flag_values["split"].value,
+                          config, tfds_source_fn(config.cpm.dataset, data_dir)
+                          if draw and config is not None and "cpm" in config else None)
     except (FileNotFoundError, ValueError) as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 1

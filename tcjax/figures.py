@@ -27,12 +27,14 @@ from tcjax.cameras import Camera, num_cameras, project, scale_image
 from tcjax.skeleton import TOTALCAPTURE_21, validate_parents
 from tcjax.tables import STREAM_NAMES, STREAMS, check_joints, check_predictions
 
-# matplotlib's tab10, one colour per stream in STREAMS order (RGB hex); the mean-pose floor in
-# tab10's grey, so it reads as a reference rather than one more method.
-STREAM_COLOURS: Mapping[str, str] = dict(
-    zip(STREAMS, ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#7f7f7f"),
-        strict=True)
-)
+# matplotlib's tab10, one colour per stream (RGB hex); the mean-pose floor in tab10's grey, so
+# it reads as a reference rather than one more method.
+STREAM_COLOURS: Mapping[str, str] = {
+    "pvh": "#1f77b4", "pvh_tsp": "#ff7f0e", "imu": "#2ca02c", "imu_tsp": "#d62728",
+    "average": "#9467bd", "fused": "#8c564b", "mean_pose": "#7f7f7f", "tri_cpm": "#e377c2",
+    "tri_cpm_tsp": "#bcbd22", "fused_tricpm": "#17becf",
+}
+assert set(STREAM_COLOURS) == set(STREAMS)
 
 TRUTH_BGR = (0, 200, 0)
 """Colour of ground-truth skeletons drawn on frames (BGR, green)."""

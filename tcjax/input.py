@@ -182,6 +182,70 @@ class SubsetSource:
         return self.source[int(self.rows[i])]
 
 
+class CropViewSource:
+    """The CPM's training records: one per view of each chosen example of a ``crops`` dataset
+    (docs/conventions.md): record ``i`` is view ``i % C`` of example ``rows[i // C]``,
+    ``{"crop": (S, S, 3) uint8, "uv": (J, 2) float32 crop pixels, "visible": (J,) float32}``,
+    the ground truth's joints in that crop and whether each lies inside it."""
+
+    def __init__(self, source: Sequence[Any], rows: np.ndarray, num_views: int):
+        self.source = source
+        self.rows = np.asarray(rows, np.int64)
+        self.num_views = int(num_views)
+
+    def __len__(self) -> int:
+        return len(self.rows) * self.num_views
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        row, view = divmod(int(i), self.num_views)
+        example = self.source[int(self.rows[row])]
+        return {"crop": np.asarray(example["crops"][view], np.uint8),
+                "uv": np.asarray(example["joints_2d_crop"][view], np.float32),
+                "visible": np.asarray(example["joints_visible"][view], np.float32)}
+
+
+CAMERA_KEYS = ("camera_intrinsics", "camera_dist", "camera_R", "camera_t")
+
+
+class CropFrameSource:
+    """Tri-CPM's evaluation records, one per chosen example of a ``crops`` dataset: its C views'
+    ``crops (C, S, S, 3)`` uint8 and ``boxes (C, 3)`` (x0, y0, side: full-image pixels), the
+    camera arrays (``CAMERA_KEYS``), the volume ``centre (3,)`` and ``targets (J, 3)``, the
+    joints relative to it (metres)."""
+
+    def __init__(self, source: Sequence[Any], rows: np.ndarray):
+        self.source = source
+        self.rows = np.asarray(rows, np.int64)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        example = self.source[int(self.rows[i])]
+        centre = np.asarray(example["volume_centre"], np.float32)
+        return {"crops": np.asarray(example["crops"], np.uint8),
+                "boxes": np.asarray(example["crop_boxes"], np.float32),
+                **{k: np.asarray(example[k], np.float32) for k in CAMERA_KEYS},
+                "centre": centre,
+                "targets": np.asarray(example["joints"], np.float32) - centre}
+
+
+def matching_rows(index: FrameIndex, other: FrameIndex) -> np.ndarray:
+    """``(N,)`` int64: for each row of ``index``, the row of ``other`` holding the same (subject,
+    take, frame), or −1 where ``other`` has none (e.g. a crops dataset built with a coarser
+    stride than the volumes)."""
+    def keys(ix: FrameIndex) -> np.ndarray:
+        return np.char.add(np.char.add(ix.subject.astype(str), "/"),
+                           np.char.add(np.char.add(ix.sequence.astype(str), "#"),
+                                       ix.frame.astype(str)))
+    mine, theirs = keys(index), keys(other)
+    order = np.argsort(theirs, kind="stable")
+    at = np.searchsorted(theirs[order], mine)
+    at = np.minimum(at, len(order) - 1)
+    found = theirs[order][at] == mine
+    return np.where(found, order[at], -1).astype(np.int64)
+
+
 # ---------------------------------------------------------------------------------------------
 # Per-frame records for grain (top-level classes: grain pickles them into worker processes).
 

@@ -73,7 +73,7 @@ from tcjax.stages import (
     needs_imu,
     parse_stages,
 )
-from tcjax.trainer import Data, best_step, fit, load_state, make_mesh
+from tcjax.trainer import Data, Task, best_step, fit, load_state, make_mesh
 
 SourceFn = Callable[[str], Sequence[Any]]
 PerSplit = dict[str, tcinput.NpyArray | np.ndarray]
@@ -258,8 +258,8 @@ def runnable_stages(selected: Sequence[Stage], with_imu: bool) -> tuple[Stage, .
     if with_imu:
         return tuple(selected)
     kept = tuple(stage for stage in selected if not needs_imu(stage))
-    lost = [s for s in dict.fromkeys(stage.section for stage in selected)
-            if s not in {stage.section for stage in kept}]
+    lost = [s for s in dict.fromkeys(stage.selector for stage in selected)
+            if s not in {stage.selector for stage in kept}]
     if lost:
         raise ValueError(f"stages: {lost} need the IMU stream, and the dataset's examples have "
                          "no IMU readings (a vision-only dataset, e.g. human36m): select pvh "
@@ -274,7 +274,8 @@ class _Pipeline:
     """The splits of one workdir, their frame caches, the tasks, and every stream's estimates."""
 
     def __init__(self, config: ml_collections.ConfigDict, workdir: Path,
-                 sources: Mapping[str, Sequence[Any]]):
+                 sources: Mapping[str, Sequence[Any]],
+                 crop_sources: Mapping[str, Sequence[Any]] | None = None):
         self.config = config
         self.workdir = workdir
         self.mesh = make_mesh()
@@ -298,9 +299,25 @@ class _Pipeline:
         self.val_rows = np.flatnonzero(self.held_out)
         self.num_folds = data.folds
         self.fold_id = folds.fold_ids(train.index(), self.held_out, data.folds)
-        num_joints = train["joints"].shape[1]
-        self.tasks = {stage.name: stage.task(config, num_joints) for stage in STAGES}
+        self.num_joints = train["joints"].shape[1]
+        self._tasks: dict[str, Task] = {}
         self._streams: dict[Stream, PerSplit] = {}
+        # The crops dataset (Tri-CPM's input): its frames cached apart, and each split's rows
+        # matched to them by (subject, take, frame), −1 where it has none.
+        self.crop_sources = dict(crop_sources or {})
+        self.crop_rows: dict[str, np.ndarray] = {}
+        for split, source in self.crop_sources.items():
+            frames = tcinput.FrameArrays(workdir / "cache" / "crops" / split)
+            tcinput.cache_frames(source, frames, batch_size=config.data.cache_batch_size,
+                                 worker_count=self.workers)
+            self.crop_rows[split] = tcinput.matching_rows(self.frames[split].index(),
+                                                          frames.index())
+
+    def task(self, stage: Stage) -> Task:
+        """``stage``'s task for this data's joints (made once: the CPM's only when asked for)."""
+        if stage.name not in self._tasks:
+            self._tasks[stage.name] = stage.task(self.config, self.num_joints)
+        return self._tasks[stage.name]
 
     def windows(self, split: str, look_back: int) -> np.ndarray:
         """Look-back rows; in the training split held-out frames never look back into training."""
@@ -384,10 +401,29 @@ class _Pipeline:
         files.write_npy(self.workdir / MEAN_POSE_FILE, mean.astype(np.float32))
         return {s: place_mean_pose(mean, self.frames[s]["centre"][:]) for s in self.splits}
 
+    def _crop_source(self, split: str) -> Sequence[Any]:
+        if split not in self.crop_sources:
+            raise FileNotFoundError(
+                f"split {split}: no crops dataset was opened, and the Tri-CPM runs read it "
+                f"({self.config.cpm.dataset}); select them (--stages=...,tricpm) to open it")
+        return self.crop_sources[split]
+
+    def has_crops(self, split: str) -> np.ndarray:
+        """Bool ``(N,)``: the rows of ``split`` whose frame the crops dataset holds."""
+        self._crop_source(split)
+        return self.crop_rows[split] >= 0
+
     def _records(self, stage: Stage, split: str, arrays: Sequence[tcinput.NpyArray],
-                 rows: np.ndarray | None = None) -> Sequence[Any]:
+                 rows: np.ndarray | None = None, training: bool = False) -> Sequence[Any]:
         """``stage``'s input records on ``split``: for the frames ``rows`` (all when None), the
-        frame's volume, or the look-back window of the ``arrays`` it reads."""
+        frame's volume, the look-back window of the ``arrays`` it reads, or, for the CPM, the
+        frame's views in the crops dataset (one record per view when ``training``)."""
+        if stage.source == "crops":
+            crops = self._crop_source(split)
+            matched = self.crop_rows[split] if rows is None else self.crop_rows[split][rows]
+            if training:
+                return tcinput.CropViewSource(crops, matched, len(crops[0]["crops"]))
+            return tcinput.CropFrameSource(crops, matched)
         if not stage.reads:
             source = self.sources[split]
             return source if rows is None else tcinput.SubsetSource(source, rows)
@@ -397,7 +433,7 @@ class _Pipeline:
 
     @staticmethod
     def _operations(stage: Stage) -> tuple[Any, ...]:
-        return (tcinput.VolumeRecord(),) if not stage.reads else ()
+        return (tcinput.VolumeRecord(),) if not stage.reads and stage.source == "volume" else ()
 
     def _estimates(self, run: Run, inputs: Sequence[PerSplit],
                    rows: Mapping[str, np.ndarray | None]) -> dict[str, tcinput.NpyArray]:
@@ -411,16 +447,18 @@ class _Pipeline:
         paths = {s: _estimates_path(directory, s, step) for s in rows}
         missing = [s for s, p in paths.items() if not p.exists()]
         if missing:
-            trainer, state, _ = load_state(self.tasks[stage.name], directory, self.mesh)
+            trainer, state, _ = load_state(self.task(stage), directory, self.mesh)
             batch_size = self.config[stage.section].train.eval_batch_size
             for split in missing:
                 centre = self.frames[split]["centre"][:]
+                chosen = np.arange(len(centre)) if rows[split] is None else rows[split]
+                if stage.source == "crops":  # frames the crops dataset lacks stay NaN
+                    chosen = chosen[self.has_crops(split)[chosen]]
                 source = self._records(stage, split, [arrays[split] for arrays in inputs],
-                                       rows[split])
+                                       chosen)
                 pred, _ = trainer.predict_source(state, source, self._operations(stage),
                                                  batch_size=batch_size, worker_count=self.workers)
-                world = np.full((len(centre), *pred.shape[1:]), np.nan, np.float32)
-                chosen = slice(None) if rows[split] is None else rows[split]
+                world = np.full((len(centre), self.num_joints, 3), np.nan, np.float32)
                 world[chosen] = pred + centre[chosen, None, :]
                 files.write_npy(paths[split], world)
                 for stale in paths[split].parent.glob(f"{split}.step*.npy"):
@@ -447,11 +485,13 @@ class _Pipeline:
         arrays = [self.stream(read)[split] for read in stage.reads]
         windows = self.windows(split, stage.look_back(self.config))
         keep = tcinput.finite_rows(windows, frames["joints"], *arrays)
+        if stage.source == "crops":
+            keep = np.intersect1d(keep, np.flatnonzero(self.has_crops(split)))
         trained = self.train_rows
         if run.fold is not None:
             trained = trained[self.fold_id[trained] != run.fold]
         train, val = (np.intersect1d(rows, keep) for rows in (trained, self.val_rows))
-        return Data(self._records(stage, split, arrays, train),
+        return Data(self._records(stage, split, arrays, train, training=True),
                     self._records(stage, split, arrays, val),
                     self._operations(stage), self.workers)
 
@@ -485,14 +525,16 @@ class _Pipeline:
 
 
 def _start_pipeline(config: ml_collections.ConfigDict, workdir: Path,
-                    sources: Mapping[str, Sequence[Any]]) -> _Pipeline:
+                    sources: Mapping[str, Sequence[Any]],
+                    crop_sources: Mapping[str, Sequence[Any]] | None = None) -> _Pipeline:
     """The workdir's pipeline, after its fingerprint is checked and recorded. A setting that
     only the data can refuse (a validation take the training split lacks, too few takes for
     the folds) raises ValueError; a workdir that had no fingerprint is then left as it was."""
     fresh = not (workdir / tcworkdir.FILENAME).exists()
-    tcworkdir.check_and_record(workdir, tcworkdir.fingerprint(config, sources))
+    every = {**sources, **{f"crops:{s}": c for s, c in (crop_sources or {}).items()}}
+    tcworkdir.check_and_record(workdir, tcworkdir.fingerprint(config, every))
     try:
-        return _Pipeline(config, workdir, sources)
+        return _Pipeline(config, workdir, sources, crop_sources)
     except ValueError:
         if fresh:
             shutil.rmtree(workdir / "cache", ignore_errors=True)
@@ -506,11 +548,14 @@ def train_and_evaluate(
     config: ml_collections.ConfigDict,
     workdir: str | Path,
     source_fn: SourceFn | None = None,
+    crops_source_fn: SourceFn | None = None,
 ) -> dict[str, Any]:
     """Runs the runs of ``config.stages`` in order in ``workdir``; finished runs are skipped.
 
     ``source_fn(split)`` gives a split's random-access source of dataset examples; by default the
-    tfds data source ``config.data.name`` in ``config.data.data_dir``. Nothing is written before
+    tfds data source ``config.data.name`` in ``config.data.data_dir``; ``crops_source_fn``
+    likewise the crops dataset's (``config.cpm.dataset``), opened only when the Tri-CPM runs
+    are selected. Nothing is written before
     the config, the dataset and the workdir's fingerprint have been checked (ValueError, or
     FileNotFoundError for a dataset that is not built). Returns (and writes to
     ``summary.json``) each run's best step and validation MPJPE (mm), and ``val_mpjpe_mm`` of
@@ -521,16 +566,21 @@ def train_and_evaluate(
     if source_fn is None:
         def source_fn(split: str) -> Sequence[Any]:
             return tcinput.open_source(config.data.name, split, config.data.data_dir)
+    if crops_source_fn is None:
+        def crops_source_fn(split: str) -> Sequence[Any]:
+            return tcinput.open_source(config.cpm.dataset, split, config.data.data_dir)
     sources = _open_sources(config, source_fn)
     selected = runnable_stages(parse_stages(config.stages),
                                tcinput.has_imu(sources[config.data.train_split][0]))
-    pipe = _start_pipeline(config, workdir, sources)
+    crop_sources = ({s: crops_source_fn(s) for s in sources}
+                    if any(stage.source == "crops" for stage in selected) else None)
+    pipe = _start_pipeline(config, workdir, sources, crop_sources)
     init_key, data_key, loop_key = jax.random.split(jax.random.key(config.seed), 3)
     summary_path = workdir / "summary.json"
     summary = _read_summary(summary_path)
     for stage in selected:
         for run in pipe.runs(stage):
-            task = dataclasses.replace(pipe.tasks[stage.name], name=run.name)  # for its logs
+            task = dataclasses.replace(pipe.task(stage), name=run.name)  # for its logs
             result = fit(task, pipe.data(run), pipe.train_config(run),
                          run.directory(workdir), run.keys((init_key, data_key, loop_key)),
                          pipe.mesh)

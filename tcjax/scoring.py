@@ -54,6 +54,9 @@ STAGE_OF_STREAM: Mapping[str, str] = {
     "average": "lstm",
     "fused": "fusion",
     "mean_pose": "none (an older workdir: rerunning tcjax.main on it adds the stream)",
+    "tri_cpm": "tricpm",
+    "tri_cpm_tsp": "tricpm",
+    "fused_tricpm": "tricpm (with lstm)",
 }
 """The training stage (``--stages``) that makes each stream."""
 
@@ -205,7 +208,8 @@ def load_predictions(workdir: str | Path, split: str | None = None) -> Predictio
         if stream not in present:
             where = [str(files[split]) for split, (arrays, _) in parts.items()
                      if stream not in arrays]
-            logger.warning(
+            logger.log(
+                logging.INFO if stream in tables.OPTIONAL_STREAMS else logging.WARNING,
                 "stream %s (%s) is not in %s: not trained (stage: %s); left out of the tables",
                 stream, STREAM_NAMES[stream], ", ".join(where), STAGE_OF_STREAM[stream])
     if not present:
@@ -222,7 +226,7 @@ def load_predictions(workdir: str | Path, split: str | None = None) -> Predictio
         streams={s: cat(s).astype(np.float64) for s in present},
         split_N=np.concatenate([np.full(n, split) for split, (_, n) in parts.items()]),
         row_N=np.concatenate([np.arange(n) for _, n in parts.values()]),
-        missing=tuple(s for s in STREAMS if s not in present),
+        missing=tuple(s for s in STREAMS if s not in present and s not in tables.OPTIONAL_STREAMS),
         cameras=_cameras([arrays.get("cameras") for arrays, _ in parts.values()]),
     )
 

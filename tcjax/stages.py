@@ -9,11 +9,18 @@ Streams are per-frame joint estimates ``(N, J, 3)`` in world metres:
   fused    the fusion layer's estimate from ``pvh_tsp`` and ``imu_tsp`` of the same frame.
   mean_pose  the training frames' mean of ``joints − centre``, placed at the frame's volume
            centre (no training: the floor any learned stream must beat).
+  tri_cpm  Tri-CPM (§4.1): the CPM's 2-D joints in every view's crop, triangulated with the
+           sigmoid rejection (tcjax.triangulation).
+  tri_cpm_tsp  the TemporalLSTM's estimate from a look-back window of ``tri_cpm``.
+  fused_tricpm  the fusion layer's estimate from ``tri_cpm_tsp`` and ``imu_tsp`` (ours: the
+           paper fuses PVH-TSP only).
 
-:data:`STAGES` lists the four training runs in training order; each reads streams (none: the
-dataset's volumes) and writes one. ``section`` names the run's config section, and the name that
-``config.stages`` selects it by (``lstm`` selects both LSTMs). Networks regress joints relative
-to the frame's volume centre (see tcjax.input).
+:data:`STAGES` lists the training runs in training order; each reads streams (none: the
+dataset's examples, ``source``: volumes, or the ``crops`` config's per-view crops) and writes
+one. ``section`` names the run's config section; ``selector`` the name that ``config.stages``
+selects it by: ``pvh``, ``lstm`` (both of the paper's LSTMs), ``fusion``, and ``tricpm`` (the
+CPM, its LSTM and its fusion). Networks regress joints relative to the frame's volume centre
+(see tcjax.input).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import ml_collections
 import optax
 from flax import nnx
 
-from tcjax import models, pvh
+from tcjax import heatmaps, models, pvh, tricpm
 from tcjax.trainer import Batch, PredictFn, Task
 
 
@@ -41,6 +48,9 @@ class Stream(enum.StrEnum):
     IMU_TSP = "imu_tsp"
     FUSED = "fused"
     MEAN_POSE = "mean_pose"
+    TRI_CPM = "tri_cpm"
+    TRI_CPM_TSP = "tri_cpm_tsp"
+    FUSED_TRICPM = "fused_tricpm"
 
 
 OPTIMIZERS = ("rmsprop", "adam")
@@ -162,6 +172,46 @@ def fusion_task(section: ml_collections.ConfigDict, num_joints: int,
     return _task(name, key, models.Fusion, predict)
 
 
+def cpm_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "cpm") -> Task:
+    """The CPM (Wei et al. 2016) on per-view crops, and Tri-CPM's 3-D joints from it;
+    ``section`` is ``config.cpm``.
+
+    Training records are single views (``tcjax.input.CropViewSource``): ``crop`` ``(B, S, S,
+    3)`` uint8 and the ground truth's ``uv`` ``(B, J, 2)`` crop pixels and ``visible`` ``(B,
+    J)``; the loss is every stage's squared error against Gaussian belief maps of
+    ``sigma_px`` (intermediate supervision, tcjax.heatmaps). Evaluation records are whole frames
+    (``tcjax.input.CropFrameSource``): the C views' crops, their boxes and cameras and the
+    volume centre. ``infer`` decodes each view's last-stage maps into joints (crop pixels,
+    confidence), maps them into the full image and triangulates them with the sigmoid
+    rejection (``a``, ``b``; tcjax.triangulation), giving joints ``(B, J, 3)`` relative to the
+    centre, as every other task's: so validation picks the checkpoint by 3-D MPJPE, and its
+    estimates feed the pipeline as any stream's. A joint fewer than two views agree on is put
+    at the volume centre (its error counts in full).
+    """
+    key = _key("cpm", section, num_joints, sigma_px=float(section.sigma_px),
+               a=float(section.a), b=float(section.b))
+
+    def predict(model, batch, dropout_key):
+        del dropout_key  # the CPM has no dropout
+        return model(batch["crop"].astype(jnp.float32) / 255.0)
+
+    def loss(beliefs_BxTxHxWxK, batch):
+        map_hw = tuple(beliefs_BxTxHxWxK.shape[2:4])
+        stride = batch["crop"].shape[1] // map_hw[0]
+        targets = heatmaps.gaussian_targets(batch["uv"], batch["visible"] > 0, map_hw, stride,
+                                            key.sigma_px)
+        return heatmaps.intermediate_loss(beliefs_BxTxHxWxK, targets)
+
+    def infer(model, batch, dropout_key):
+        del dropout_key
+        found = tricpm.detect(model, batch["crops"], batch["boxes"])
+        points = tricpm.triangulate_frames(tricpm.cameras_of_batch(batch), found,
+                                           key.a, key.b).points
+        return tricpm.joints_from_views(points, batch["centre"])
+
+    return dataclasses.replace(_task(name, key, models.CPM, predict), loss=loss, infer=infer)
+
+
 def _one_frame(config: ml_collections.ConfigDict) -> int:
     """The ConvNet reads one frame's volume; the fusion layer the TSP streams of one frame."""
     del config
@@ -175,8 +225,10 @@ def _lstm_look_back(config: ml_collections.ConfigDict) -> int:
 @dataclasses.dataclass(frozen=True)
 class Stage:
     """One training run: its directory ``name``, its config ``section``, the streams it
-    ``reads`` (none: the dataset's volumes), the stream it ``writes``, its task builder
-    ``make_task(config[section], J, name)`` and its window length ``look_back(config)``."""
+    ``reads`` (none: the dataset's examples, of kind ``source``), the stream it ``writes``, its
+    task builder ``make_task(config[section], J, name)``, its window length
+    ``look_back(config)`` and the name ``config.stages`` selects it by (default: its section).
+    """
 
     name: str
     section: str
@@ -184,6 +236,12 @@ class Stage:
     writes: Stream
     make_task: Callable[[ml_collections.ConfigDict, int, str], Task]
     look_back: Callable[[ml_collections.ConfigDict], int]
+    source: str = "volume"
+    selector: str = ""
+
+    def __post_init__(self):
+        if not self.selector:
+            object.__setattr__(self, "selector", self.section)
 
     def task(self, config: ml_collections.ConfigDict, num_joints: int) -> Task:
         return self.make_task(config[self.section], num_joints, self.name)
@@ -195,11 +253,21 @@ STAGES: tuple[Stage, ...] = (
     Stage("lstm_imu", "lstm", (Stream.IMU,), Stream.IMU_TSP, lstm_task, _lstm_look_back),
     Stage("fusion", "fusion", (Stream.PVH_TSP, Stream.IMU_TSP), Stream.FUSED, fusion_task,
           _one_frame),
+    Stage("cpm", "cpm", (), Stream.TRI_CPM, cpm_task, _one_frame, source="crops",
+          selector="tricpm"),
+    Stage("lstm_tricpm", "lstm", (Stream.TRI_CPM,), Stream.TRI_CPM_TSP, lstm_task,
+          _lstm_look_back, selector="tricpm"),
+    Stage("fusion_tricpm", "fusion", (Stream.TRI_CPM_TSP, Stream.IMU_TSP), Stream.FUSED_TRICPM,
+          fusion_task, _one_frame, selector="tricpm"),
 )
-"""The training runs in training order; a run's position is the number its keys fold in."""
+"""The training runs in training order; a run's position is the number its keys fold in (the
+Tri-CPM runs come last, so adding them changed no other run's keys)."""
 
 SECTIONS: tuple[str, ...] = tuple(dict.fromkeys(stage.section for stage in STAGES))
-"""The names ``config.stages`` selects runs by, in the paper's order: pvh, lstm, fusion."""
+"""The config sections of the runs: pvh, lstm, fusion, cpm."""
+
+SELECTORS: tuple[str, ...] = tuple(dict.fromkeys(stage.selector for stage in STAGES))
+"""The names ``config.stages`` selects runs by: pvh, lstm, fusion (the paper's), tricpm."""
 
 WRITERS: dict[Stream, Stage] = {stage.writes: stage for stage in STAGES}
 """The run that makes each trained stream (``imu`` and ``mean_pose`` have none)."""
@@ -215,14 +283,14 @@ def needs_imu(stage: Stage) -> bool:
                for read in stage.reads)
 
 
-def parse_stages(sections: Sequence[str]) -> tuple[Stage, ...]:
-    """The runs of the named sections (e.g. ``("fusion", "pvh")``), in training order.
+def parse_stages(selectors: Sequence[str]) -> tuple[Stage, ...]:
+    """The runs the names select (e.g. ``("fusion", "pvh")``, ``SELECTORS``), in training order.
 
     Raises ValueError for an empty selection or an unknown name.
     """
-    names = set(sections)
-    if not names or names - set(SECTIONS):
+    names = set(selectors)
+    if not names or names - set(SELECTORS):
         raise ValueError(
-            f"stages: expected a subset of {SECTIONS}, got {tuple(sections)!r}; on the command "
-            "line --stages=pvh,lstm, or --config.stages=pvh --config.stages=lstm")
-    return tuple(stage for stage in STAGES if stage.section in names)
+            f"stages: expected a subset of {SELECTORS}, got {tuple(selectors)!r}; on the "
+            "command line --stages=pvh,lstm, or --config.stages=pvh --config.stages=lstm")
+    return tuple(stage for stage in STAGES if stage.selector in names)

@@ -26,20 +26,31 @@ import numpy as np
 
 from tcjax import files, metrics
 
-STREAMS: tuple[str, ...] = ("pvh", "pvh_tsp", "imu", "imu_tsp", "average", "fused", "mean_pose")
-"""The six estimates of the paper in Table 3's row order, then our floor ``mean_pose`` (the
-training frames' mean pose at each frame's volume centre, no learning); keys of ``metrics.json``."""
+STREAMS: tuple[str, ...] = ("pvh", "pvh_tsp", "imu", "imu_tsp", "average", "fused", "tri_cpm",
+                            "tri_cpm_tsp", "fused_tricpm", "mean_pose")
+"""Table 3's rows in order, the keys of ``metrics.json``: the paper's six estimates, Tri-CPM's
+(the paper's other vision system, §4.1), our fusion of Tri-CPM-TSP with IMU-TSP
+(``fused_tricpm``, not in the paper), then our floor ``mean_pose`` (the training frames' mean
+pose at each frame's volume centre, no learning)."""
+
+OPTIONAL_STREAMS: tuple[str, ...] = ("tri_cpm", "tri_cpm_tsp", "fused_tricpm")
+"""The streams only the Tri-CPM runs make (``config.stages``' ``tricpm``): their absence is no
+warning."""
 
 STREAM_NAMES: Mapping[str, str] = {
     "pvh": "PVH",
     "pvh_tsp": "PVH-TSP",
+    "tri_cpm": "Tri-CPM",
+    "tri_cpm_tsp": "Tri-CPM-TSP",
     "imu": "IMU",
     "imu_tsp": "IMU-TSP",
     "average": "Average",
     "fused": "Fused",
+    "fused_tricpm": "Fused (Tri-CPM)",
     "mean_pose": "Mean pose",
 }
-"""Display name of each stream, as the paper writes it (``Mean pose`` is not in the paper)."""
+"""Display name of each stream, as the paper writes it (``Mean pose`` and ``Fused (Tri-CPM)``
+are not in the paper)."""
 
 TEST_SEQUENCES: Mapping[str, str] = {"walking2": "W2", "freestyle3": "FS3", "acting3": "A3"}
 """Test sequence (lower case, as in the dataset) → its column abbreviation."""

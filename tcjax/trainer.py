@@ -1,10 +1,12 @@
 """One generic trainer: a task's model trained, validated and checkpointed on one device mesh.
 
 The trainer (:func:`fit`) knows nothing about poses or stages: a :class:`Task` says how to build
-the model, how a batch feeds it and which optimiser trains it. Every task regresses joints
-``(B, J, 3)`` in metres against ``batch["targets"]`` with the paper's Eq. 5, an L2 loss: squared
-error summed over x, y, z, averaged over batch and joints. The paper's stages are tasks built in
-tcjax.stages.
+the model, how a batch feeds it and which optimiser trains it. Every task is scored on joints
+``(B, J, 3)`` in metres against ``batch["targets"]``, and by default trains on them with the
+paper's Eq. 5, an L2 loss: squared error summed over x, y, z, averaged over batch and joints. A
+task whose network is trained on something else (the CPM's belief maps) gives its own ``loss``
+and an ``infer`` pass that turns its output into joints for validation and prediction. The
+paper's stages are tasks built in tcjax.stages.
 
 A run's directory holds ``checkpoints/`` (orbax: the latest and the best by validation MPJPE),
 ``metrics.jsonl`` and, with tensorboardX installed, ``tensorboard/`` (tcjax.metric_writer: one
@@ -42,8 +44,11 @@ from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
 from tcjax.metric_writer import MetricWriter
 
 Batch = Mapping[str, jax.Array]
-# (model, batch, dropout key or None for evaluation) -> joints (B, J, 3).
+# (model, batch, dropout key or None for evaluation) -> joints (B, J, 3), or, for a task with
+# its own loss, whatever that loss reads.
 PredictFn = Callable[[nnx.Module, Batch, jax.Array | None], jax.Array]
+# (the predict fn's output, batch) -> scalar loss.
+LossFn = Callable[[jax.Array, Batch], jax.Array]
 
 logger = logging.getLogger(__name__)
 
@@ -67,6 +72,11 @@ class Task:
         (no dropout).
       optimizer: the optax transformation.
       augment: optional ``(batch, key) -> batch`` applied inside the jitted step.
+      loss: optional ``(predict's output, batch) -> scalar``, the training loss in place of
+        Eq. 5 on ``batch["targets"]``; the step then logs ``loss`` alone (no ``mpjpe_mm``).
+      infer: optional ``(model, batch, None) -> (B, J, 3)`` metres, the evaluation pass
+        (validation, prediction) when it differs from training's ``predict``; its batches
+        come from the validation source, which may hold other records than the training one.
     """
 
     name: str = dataclasses.field(compare=False)
@@ -76,6 +86,8 @@ class Task:
     optimizer: optax.GradientTransformation = dataclasses.field(compare=False)
     augment: Callable[[Batch, jax.Array], Batch] | None = dataclasses.field(
         default=None, compare=False)
+    loss: LossFn | None = dataclasses.field(default=None, compare=False)
+    infer: PredictFn | None = dataclasses.field(default=None, compare=False)
 
 
 @jax.tree_util.register_dataclass
@@ -143,6 +155,8 @@ class Trainer:
 
         def loss_fn(model):
             pred = self.task.predict(model, batch, dropout_key)
+            if self.task.loss is not None:
+                return self.task.loss(pred, batch), pred
             return l2_loss(pred, batch["targets"]), pred
 
         # nnx's grad (not jax's) lets the model update its own non-parameter variables, such as
@@ -153,7 +167,9 @@ class Trainer:
         rest = nnx.split(model, nnx.Param, ...)[2]
         updates, opt_state = self.task.optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
-        step_metrics = {"loss": loss, "mpjpe_mm": batch_mpjpe_mm(pred, batch["targets"])}
+        step_metrics = {"loss": loss}
+        if self.task.loss is None:
+            step_metrics["mpjpe_mm"] = batch_mpjpe_mm(pred, batch["targets"])
         # The rate this update used, where the optimiser keeps it in its state
         # (optax.inject_hyperparams, as tcjax.stages builds them).
         learning_rate = optax.tree_utils.tree_get(opt_state, "learning_rate")
@@ -163,7 +179,7 @@ class Trainer:
 
     def _predict(self, state: TrainState, batch: Batch) -> jax.Array:
         model = nnx.merge(self.eval_graph, state.params, state.rest)
-        return self.task.predict(model, batch, None)
+        return (self.task.infer or self.task.predict)(model, batch, None)
 
     def shard(self, batch: Mapping[str, np.ndarray]) -> dict[str, jax.Array]:
         """This process's share of a batch → global arrays split over the mesh's data axis."""
@@ -326,8 +342,10 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
         _check_finite(task.name, step, values, batch, directory)
         running.add(values)
         # Shown at the bar's next redraw: a redraw per step would flood a log file.
-        bar.set_postfix(loss=f"{values['loss']:.4g}",
-                        mpjpe_mm=f"{running.means()['mpjpe_mm']:.1f}", refresh=False)
+        shown = {"loss": f"{values['loss']:.4g}"}
+        if "mpjpe_mm" in values:
+            shown["mpjpe_mm"] = f"{running.means()['mpjpe_mm']:.1f}"
+        bar.set_postfix(**shown, refresh=False)
         if step % cfg.log_every_steps == 0:
             means, count = running.means(), running.count
             seconds = running.reset()

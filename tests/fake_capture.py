@@ -11,9 +11,11 @@ rely on order.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-from tcjax import rotations
+from tcjax import protocol, rotations
+from tcjax.cameras import look_at, make_camera, project
 from tcjax.skeleton import IMU_SITES, REST_ROOT_ROTATION, TOTALCAPTURE_21, imu_joint_indices
 from tests.oracles.kinematics_numpy import rest_positions
 
@@ -110,3 +112,54 @@ class FakeActionCapture:
                     "camera_t"):
             out[key] = example[key][:4]
         return out | {"action": action.encode(), "subaction": np.int32(subaction)}
+
+
+class FakeCrops:
+    """The ``crops`` builder config's examples for the frames of ``frames`` (a FakeCapture or
+    FakeActionCapture): ``num_views`` cameras on a 4 m circle looking at the middle of the walk,
+    each frame's square crop around its volume centre (``side_m`` metres at the centre's depth)
+    resized to ``crop_size`` pixels, with a bright disc at every joint in the crop, the
+    joints' crop pixels (``tcjax.heatmaps`` conventions: pixel centres at integers; the box
+    ``(x0, y0, side)`` maps crop u to ``x0 − ½ + (u + ½)·side/S``) and their visibility."""
+
+    def __init__(self, frames, num_views=4, crop_size=32, side_m=2.4, image_size=240):
+        self.frames, self.crop_size, self.side_m = frames, crop_size, side_m
+        self.cams = []
+        for k in range(num_views):
+            angle = 2 * np.pi * k / num_views + 0.3
+            position = np.array([4 * np.sin(angle), 1.6, 4 * np.cos(angle)])
+            R, t = look_at(position, np.array([0.0, 0.9, 0.0]))
+            self.cams.append(make_camera(200.0, 200.0, image_size / 2, image_size / 2, R, t,
+                                         width=image_size, height=image_size))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def _view(self, cam, joints, centre):
+        uv, _ = (np.asarray(a, np.float64) for a in project(cam, joints))
+        centre_uv, depth = (np.asarray(a, np.float64) for a in project(cam, centre[None]))
+        side = float(cam.fx) * self.side_m / float(depth[0])
+        x0, y0 = centre_uv[0] - side / 2 + 0.5
+        box = np.array([x0, y0, side], np.float32)
+        S = self.crop_size
+        uv_crop = (uv - [x0, y0] + 0.5) * (S / side) - 0.5
+        visible = np.all((uv_crop >= 0) & (uv_crop <= S - 1), axis=1)
+        crop = np.zeros((S, S, 3), np.uint8)
+        for (u, v), ok in zip(uv_crop, visible, strict=True):
+            if ok:
+                cv2.circle(crop, (round(u), round(v)), 1, (255, 255, 255), -1)
+        return crop, box, uv_crop.astype(np.float32), visible
+
+    def __getitem__(self, i: int) -> dict:
+        example = self.frames[i]
+        joints = np.asarray(example["joints"], np.float64)
+        centre = np.asarray(example["volume_centre"], np.float64)
+        views = [self._view(cam, joints, centre) for cam in self.cams]
+        out = {k: v for k, v in example.items() if k != "volume"}
+        out |= {
+            "crops": np.stack([v[0] for v in views]),
+            "crop_boxes": np.stack([v[1] for v in views]),
+            "joints_2d_crop": np.stack([v[2] for v in views]),
+            "joints_visible": np.stack([v[3] for v in views]),
+        }
+        return out | protocol.camera_arrays(self.cams)

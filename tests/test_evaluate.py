@@ -60,7 +60,7 @@ def test_metrics_json_has_the_table_shape_and_the_scorer_values(tmp_path):
     arrays = _arrays()
     result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out")
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert list(table) == list(tables.STREAMS)
+    assert list(table) == [s for s in tables.STREAMS if s not in tables.OPTIONAL_STREAMS]
     truth = arrays["joints"]
     for stream, row in table.items():
         assert list(row) == list(tables.COLUMNS)
@@ -141,7 +141,8 @@ def test_a_workdir_from_before_the_mean_pose_is_scored_without_it(tmp_path, capl
     with caplog.at_level(logging.WARNING, logger="tcjax.scoring"):
         result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert list(table) == list(tables.STREAMS[:-1]) and "mean_pose" not in table
+    assert list(table) == [s for s in tables.STREAMS[:-1] if s not in tables.OPTIONAL_STREAMS]
+    assert "mean_pose" not in table
     assert "Mean pose" not in (tmp_path / "out" / "table.md").read_text()
     assert result.scores.extra["missing_streams"] == ["mean_pose"]
     assert any("mean_pose" in r.message for r in caplog.records)

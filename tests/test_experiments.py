@@ -18,6 +18,7 @@ from ml_collections import config_flags
 
 from experiments import demo, parse_arg
 from tcjax import stages, sweep, trainer
+from tcjax.models import cpm
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = str(REPO / "experiments" / "demo.py")
@@ -71,14 +72,19 @@ def test_the_paper_config_builds_the_papers_networks():
         "layers/0/cell/dense_i": (j3, 4 * 1024), "layers/0/cell/dense_h": (1024, 4 * 1024),
         "layers/1/cell/dense_i": (1024, 4 * 1024), "layers/1/cell/dense_h": (1024, 4 * 1024),
         "readout": (1024, j3)}
-    assert [stage.look_back(config) for stage in stages.STAGES] == [1, 5, 5, 1]
+    assert [stage.look_back(config) for stage in stages.STAGES] == [1, 5, 5, 1, 1, 5, 1]
     fusion = stages.fusion_task(config.fusion, 26)
     assert kernel_shapes(fusion) == {"hidden": (2 * j3, 64), "readout": (64, j3)}
     rates = [stage.task(config, 26).key.optimizer.learning_rate for stage in stages.STAGES]
-    assert rates == [1e-4, 1e-3, 1e-3, 1e-4]
-    # RMSprop where the paper names it (the LSTMs, the fusion layer); the ConvNet's is ours.
+    assert rates == [1e-4, 1e-3, 1e-3, 1e-4, 1e-4, 1e-3, 1e-4]
+    # RMSprop where the paper names it (the LSTMs, the fusion layer); the ConvNets' are ours.
     names = [stage.task(config, 26).key.optimizer.name for stage in stages.STAGES]
-    assert names == ["adam", "rmsprop", "rmsprop", "rmsprop"]
+    assert names == ["adam", "rmsprop", "rmsprop", "rmsprop", "adam", "rmsprop", "rmsprop"]
+    # Tri-CPM's CPM at Wei et al.'s size (experiments import ml_collections only, so the base
+    # config holds a copy of tcjax.models.cpm.PAPER_SIZE).
+    assert config.cpm.model.to_dict() == cpm.PAPER_SIZE
+    assert (config.cpm.sigma_px, config.cpm.dataset) == (cpm.PAPER_SIGMA_PX,
+                                                         "total_capture/crops")
     assert parse(f"--config={PAPER}:convnet_lr=3e-5").pvh.train.learning_rate == 3e-5
 
 
@@ -98,8 +104,9 @@ def test_runlocal_changes_only_sizes_steps_and_workers(experiment):
     full, tiny = parse(f"--config={experiment}"), parse(f"--config={experiment}:runlocal")
     changed = {k for k, v in _leaves(tiny).items() if _leaves(full)[k] != v}
     sizes = {"pvh.model.conv_features", "pvh.model.fc_features", "pvh.model.conv_impl",
-             "lstm.model.hidden_size", "fusion.model.hidden_size", "data.worker_count"}
-    loop = {f"{stage}.train.{key}" for stage in ("pvh", "lstm", "fusion")
+             "lstm.model.hidden_size", "fusion.model.hidden_size", "data.worker_count",
+             *(f"cpm.model.{key}" for key in tiny.cpm.model)}
+    loop = {f"{stage}.train.{key}" for stage in ("pvh", "lstm", "fusion", "cpm")
             for key in ("batch_size", "eval_batch_size", "num_steps", "eval_every_steps",
                         "log_every_steps")}
     assert changed <= sizes | loop
@@ -116,6 +123,14 @@ def test_the_papers_runlocal_steps_every_stage_on_the_pipelines_batches():
     for stage in stages.STAGES:
         run = trainer.Trainer(stage.task(config, 21), mesh)
         b = config[stage.section].train.batch_size
+        if stage.source == "crops":  # tcjax.input.CropViewSource's records
+            batch = {"crop": jax.ShapeDtypeStruct((b, 32, 32, 3), jnp.uint8),
+                     "uv": jax.ShapeDtypeStruct((b, 21, 2), jnp.float32),
+                     "visible": jax.ShapeDtypeStruct((b, 21), jnp.float32)}
+            state, step_metrics = jax.eval_shape(run.train_step, run.state_shape, batch,
+                                                 jax.random.key(0))
+            assert set(step_metrics) == {"loss", "learning_rate"}
+            continue
         if stage.reads:
             window = (b, stage.look_back(config), len(stage.reads), 21, 3)
             batch = {"inputs": jax.ShapeDtypeStruct(window, jnp.float32)}

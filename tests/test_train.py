@@ -25,6 +25,8 @@ from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
 from tests.fake_capture import FakeCapture
 
 REPO = Path(__file__).resolve().parents[1]
+PAPER_STAGES = [stage for stage in stages.STAGES if stage.selector != "tricpm"]
+"""The runs of the demo's config.stages (the Tri-CPM runs: tests/test_tricpm.py)."""
 STREAMS = ("pvh", "imu", "pvh_tsp", "imu_tsp", "average", "fused", "mean_pose")
 # The predictions file's keys in the order written: an appended stream keeps the others' places.
 NPZ_KEYS = ("subject", "sequence", "frame", "joints", "centre",
@@ -45,7 +47,7 @@ def fake_sources():
 
 
 def stage_tasks(config) -> dict[str, trainer.Task]:
-    return {stage.name: stage.task(config, 21) for stage in stages.STAGES}
+    return {stage.name: stage.task(config, 21) for stage in PAPER_STAGES}
 
 
 @pytest.fixture(scope="module")
@@ -105,7 +107,7 @@ def test_cross_fitting_no_model_predicts_a_take_it_trained_on(trained):
     validation = set(labels[pipe.val_rows])
     training = set(labels) - validation
     assert validation == {"s1/acting1"} and len(training) == 3
-    for stage in stages.STAGES:
+    for stage in PAPER_STAGES:
         assert pipe.cross_fitted(stage) == (stage.name != "fusion")
         predicted_by_folds = set()
         for run in pipe.runs(stage):
@@ -172,6 +174,7 @@ def test_parse_stages_gives_the_runs_in_training_order():
 
     assert names(("fusion", "pvh")) == ["pvh", "fusion"]
     assert names(("lstm",)) == ["lstm_pvh", "lstm_imu"]
+    assert names(("tricpm", "pvh")) == ["pvh", "cpm", "lstm_tricpm", "fusion_tricpm"]
     for bad in (("pvh", "cnn"), ("pvh,lstm",), ()):
         with pytest.raises(ValueError, match="--config.stages=pvh --config.stages=lstm"):
             stages.parse_stages(bad)
