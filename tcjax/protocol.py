@@ -36,8 +36,9 @@ TOTALCAPTURE_CAMERAS = 8
 NUM_JOINTS = TOTALCAPTURE_21.num_joints
 NUM_IMUS = len(IMU_SITES)
 
-OUTPUTS = ("pvh", "mattes")
-"""What an example stores besides its poses: a PVH volume, or the downsampled mattes."""
+OUTPUTS = ("pvh", "mattes", "crops")
+"""What an example stores besides its poses: a PVH volume, the downsampled mattes, or per-view
+person crops with the ground truth's 2-D joints (Tri-CPM's input)."""
 
 _TRAIN_SEQUENCES = ("rom1", "rom2", "rom3", "walking1", "walking3", "freestyle1", "freestyle2",
                     "acting1", "acting2")  # fmt: skip
@@ -58,16 +59,22 @@ SEEN_SUBJECTS: tuple[int, ...] = PROTOCOL["train"][0]
 Spec = dict[str, tuple[tuple[int | None, ...], np.dtype]]
 
 
-def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | None = None) -> Spec:
+def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | None = None,
+                 crop_px: int | None = None) -> Spec:
     """Every array key of an example → (shape, dtype); None marks a size fixed per dataset (the
     matte resolution, and the camera count when ``num_cameras`` is None). ``sequence`` (a
     string) is not listed. This is docs/conventions.md's table.
 
     Args:
       output: one of ``OUTPUTS``: 'pvh' adds ``volume`` (grid_size³ uint8), 'mattes' adds
-        ``mattes`` (C×H×W uint8).
+        ``mattes`` (C×H×W uint8), 'crops' adds per view ``crops`` (C×S×S×3 uint8 BGR, as
+        OpenCV decodes), ``crop_boxes`` (C×3: x0, y0, side in full-image pixels; tcjax.crops),
+        the ground truth's ``joints_2d`` (C×J×2 full-image pixels, distortion applied) and
+        ``joints_2d_crop`` (C×J×2 crop pixels), and ``joints_visible`` (C×J bool: on the crop
+        and in front of the camera).
       grid_size: voxels along each edge of the stored volume.
       num_cameras: C, the cameras of every camera array; None: the dataset's, whatever it is.
+      crop_px: S, the crops' side (None: the dataset's).
     """
     if output not in OUTPUTS:
         raise ValueError(f"output: expected one of {OUTPUTS}, got {output!r}")
@@ -98,8 +105,13 @@ def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | No
     }
     if output == "pvh":
         spec["volume"] = ((grid_size, grid_size, grid_size), u8)
-    else:
+    elif output == "mattes":
         spec["mattes"] = ((C, None, None), u8)
+    else:
+        S = crop_px
+        spec |= {"crops": ((C, S, S, 3), u8), "crop_boxes": ((C, 3), f32),
+                 "joints_2d": ((C, J, 2), f32), "joints_2d_crop": ((C, J, 2), f32),
+                 "joints_visible": ((C, J), np.dtype(bool))}
     return spec
 
 

@@ -494,3 +494,40 @@ def test_builds_and_reads_without_tensorflow(capture, tmp_path):
     assert np.mean([f["volume_at_spine"] > f["volume_p99"] for f in frames]) > 0.8
     assert max(f["volume_occupied"] for f in frames) < 0.1
     assert out["on_the_fly_max_diff"] <= 1  # uint8 rounding
+
+
+def test_crops_hold_the_performer_and_their_joints_triangulate_back(capture, tmp_path):
+    """The crops config end to end: the stored 2-D joints are the ground truth projected with
+    the example's own cameras (tcjax.cameras.project, not the builder's cv2 path), their crop
+    pixels follow the box (tcjax.heatmaps.image_to_crop), most joints are in the crops, and
+    ideal belief maps at the crop joints triangulate (tcjax.tricpm) back to the ground truth."""
+    from tcjax import heatmaps, tricpm
+
+    options = BuildOptions(output="crops", crop_px=64)
+    built = sequence.build_sequence(_entry(capture, 1, "walking2"), capture / "calibration.cal",
+                                    _skeleton(capture, 1), options, tmp_path / "s")
+    examples = [ex for _, ex in sequence.frame_examples(built)]
+    ex = examples[2]
+    assert ex["crops"].shape == (8, 64, 64, 3) and ex["crops"].dtype == np.uint8
+    assert ex["crops"].max() > 0 and "volume" not in ex
+    cams = protocol.cameras_from_example(ex)
+    for c in range(8):
+        cam = jax.tree.map(lambda a, c=c: a[c], cams)
+        np.testing.assert_allclose(ex["joints_2d"][c], np.asarray(project(cam, ex["joints"])[0]),
+                                   atol=0.05)
+        np.testing.assert_allclose(
+            ex["joints_2d_crop"][c],
+            np.asarray(heatmaps.image_to_crop(ex["joints_2d"][c][None], ex["crop_boxes"][c][None],
+                                              64))[0], atol=1e-3)
+    assert ex["joints_visible"].mean() > 0.8
+    batch = {k: np.stack([e[k] for e in examples]) for k in
+             ("crop_boxes", "camera_intrinsics", "camera_dist", "camera_R", "camera_t")}
+    uv = np.stack([e["joints_2d_crop"] for e in examples]).reshape(-1, 21, 2)
+    visible = np.stack([e["joints_visible"] for e in examples]).reshape(-1, 21)
+    beliefs = heatmaps.gaussian_targets(uv, visible, 8, 8, 2.0)[:, None]
+    crops = np.stack([e["crops"] for e in examples])
+    found = tricpm.detect(lambda x: beliefs, crops, batch["crop_boxes"])
+    points = tricpm.triangulate_frames(tricpm.cameras_of_batch(batch), found, 0.5, -4.0).points
+    truth = np.stack([e["joints"] for e in examples])
+    error_mm = 1000 * np.linalg.norm(np.asarray(points) - truth, axis=-1)
+    assert np.nanmedian(error_mm) < 5.0 and np.isfinite(error_mm).mean() > 0.9

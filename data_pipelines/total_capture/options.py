@@ -19,7 +19,9 @@ class BuildOptions:
     """How frames become examples (one ``BuilderConfig`` of the tfds builder holds one of these).
 
     Attributes:
-      output: 'pvh' (a PVH volume per frame) or 'mattes' (the C downsampled mattes per frame).
+      output: 'pvh' (a PVH volume per frame), 'mattes' (the C downsampled mattes per frame) or
+        'crops' (per view a square crop around the performer centre, with the ground truth's
+        2-D joints: Tri-CPM's input; ``tcjax.protocol.example_spec``).
       cameras: the calibration's cameras (1-based numbers, as in ``camK``) the examples are made
         from, in this order; None: every camera the capture's ``calibration.cal`` has. A subset
         is a view protocol (Remelli et al. 2020's cameras 1, 3, 5, 7): the PVH, the mattes and
@@ -54,6 +56,11 @@ class BuildOptions:
         At least ``matte_width``.
       align_policy: ``tcjax.formats.totalcapture.align_streams`` policy, 'start' or 'end'.
       chunk_frames: frame sets per PVH batch (bounds memory: mattes of one chunk, never a video).
+      crop_m: the crops' side, metres at the depth of the performer centre (found from the
+        mattes, no ground truth; 2.2: a performer of 1.9 m with raised arms around a centre at
+        hip height, as ``extent_m``'s cube, whose face it is).
+      crop_px: the crops' side in pixels after resizing (64: small enough to train a CPM on a
+        CPU; Wei et al.'s CPM reads 368).
       max_missing_centre_fraction: fraction of a sequence's frames that may show no performer
         (their volume is centred on the last centre found) before the build warns with the
         count; a sequence with no performer in any frame is an error whatever this says. 0.2:
@@ -75,6 +82,8 @@ class BuildOptions:
     align_policy: str = "start"
     chunk_frames: int = 16
     max_missing_centre_fraction: float = 0.2
+    crop_m: float = 2.2
+    crop_px: int = 64
 
     def __post_init__(self) -> None:
         if self.output not in OUTPUTS:
@@ -106,7 +115,9 @@ class BuildOptions:
                     f"got {self.cameras!r}"
                 )
             object.__setattr__(self, "cameras", numbers)
-        for name in ("grid_size", "matte_width", "chunk_frames"):
+        if not self.crop_m > 0:
+            raise ValueError(f"crop_m: expected a positive side in metres, got {self.crop_m}")
+        for name in ("grid_size", "matte_width", "chunk_frames", "crop_px"):
             if (name != "matte_width" or self.matte_width is not None) and getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
         if not 0 < self.centre_threshold < 1:

@@ -210,8 +210,9 @@ class SequenceStore:
         numbers, cams = read_rig(self.calibration, self.options)
         hw = matte_size(int(cams[0].height), int(cams[0].width), self.options.matte_width)
         out, grid, C = self.options.output, self.options.grid_size, len(numbers)
-        _, stored = scratch.frame_bytes(out, grid, hw, C)
-        sizes = {sequence_label(e): scratch.scratch_bytes(expected_frames(e), out, grid, hw, C)
+        S = self.options.crop_px
+        _, stored = scratch.frame_bytes(out, grid, hw, C, S)
+        sizes = {sequence_label(e): scratch.scratch_bytes(expected_frames(e), out, grid, hw, C, S)
                  for e in todo}  # fmt: skip
         kept = [n for label, n in sizes.items() if self._uses[label] > 1]
         released = [n for label, n in sizes.items() if self._uses[label] <= 1]

@@ -26,9 +26,13 @@ import numpy as np
 from tcjax.protocol import example_spec
 
 PER_FRAME_KEYS = ("volume_centre", "imu_quat_wxyz", "imu_acc", "joints", "joint_quat_wxyz")
-"""The per-frame keys every scratch directory holds, besides the output's ``volume``/``mattes``."""
+"""The per-frame keys every scratch directory holds, besides the output's (``OUTPUT_KEYS``)."""
 
-COMPRESSED_KEYS = ("volume", "mattes")
+OUTPUT_KEYS = {"pvh": ("volume",), "mattes": ("mattes",),
+               "crops": ("crops", "crop_boxes", "joints_2d", "joints_2d_crop", "joints_visible")}
+"""The per-frame keys each output adds to a scratch directory."""
+
+COMPRESSED_KEYS = ("volume", "mattes", "crops")
 """Keys the dataset stores zlib-compressed: their size on disk is unknown until written."""
 
 HEADER_BYTES = 128
@@ -38,18 +42,20 @@ _NO_FALLOCATE = (errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL)  # filesystem can
 
 
 def frame_bytes(
-    output: str, grid_size: int, matte_hw: tuple[int, int], num_cameras: int
+    output: str, grid_size: int, matte_hw: tuple[int, int], num_cameras: int,
+    crop_px: int = 64,
 ) -> tuple[int, int]:
     """(scratch, stored) bytes per frame set: the scratch files' rows, and a lower bound of one
     stored example (its uncompressed keys; the zlib-compressed ``COMPRESSED_KEYS`` count 0).
 
     Args:
-      output: 'pvh' or 'mattes' (``BuildOptions.output``).
+      output: 'pvh', 'mattes' or 'crops' (``BuildOptions.output``).
       grid_size: voxels along each edge of the volume.
       matte_hw: (h, w) pixels of the working mattes (``sequence.matte_size``).
       num_cameras: C, the cameras of the dataset's examples.
+      crop_px: the crops' side (``BuildOptions.crop_px``).
     """
-    spec = example_spec(output, grid_size, num_cameras)
+    spec = example_spec(output, grid_size, num_cameras, crop_px)
     if output == "mattes":
         spec["mattes"] = ((num_cameras, *matte_hw), spec["mattes"][1])
 
@@ -57,17 +63,19 @@ def frame_bytes(
         shape, dtype = spec[key]
         return int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
 
-    scratch = sum(size(k) for k in (*PER_FRAME_KEYS, "volume" if output == "pvh" else "mattes"))
+    scratch = sum(size(k) for k in (*PER_FRAME_KEYS, *OUTPUT_KEYS[output]))
     stored = sum(size(k) for k in spec if k not in COMPRESSED_KEYS)
     return scratch, stored
 
 
 def scratch_bytes(
-    num_frames: int, output: str, grid_size: int, matte_hw: tuple[int, int], num_cameras: int
+    num_frames: int, output: str, grid_size: int, matte_hw: tuple[int, int], num_cameras: int,
+    crop_px: int = 64,
 ) -> int:
     """Bytes of one sequence's scratch directory: ``num_frames`` rows and a header per file."""
-    per_frame, _ = frame_bytes(output, grid_size, matte_hw, num_cameras)
-    return num_frames * per_frame + (len(PER_FRAME_KEYS) + 1) * HEADER_BYTES
+    per_frame, _ = frame_bytes(output, grid_size, matte_hw, num_cameras, crop_px)
+    files = len(PER_FRAME_KEYS) + len(OUTPUT_KEYS[output])
+    return num_frames * per_frame + files * HEADER_BYTES
 
 
 def free_bytes(directory: Path) -> int:

@@ -17,6 +17,7 @@ the keys and dtypes of docs/conventions.md ("The dataset example", ``tcjax.proto
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import shutil
@@ -31,6 +32,7 @@ from data_pipelines.total_capture import scratch
 from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
 from tcjax import cameras as cameras_lib
+from tcjax import crops as crops_lib
 from tcjax import matting, pvh
 from tcjax.formats import totalcapture as tc
 from tcjax.protocol import camera_arrays, sequence_label
@@ -384,7 +386,12 @@ def build_sequence(
             scratch.save_array(out_dir / f"{key}.npy", value)
         streams_in = frame_mattes(entry, source, options, alignment.slices, numbers)
         box = search_box(cams, options.search_y_m)
-        missing_centres = _write_frames(streams_in, rig, box, options, T, hw, out_dir, progress)
+        cropper = (_Cropper(entry, alignment.slices, numbers, cams, options)
+                   if options.output == "crops" else None)
+        missing_centres = _write_frames(streams_in, rig, box, options, T, hw, out_dir, progress,
+                                        cropper)
+        if cropper is not None:
+            _write_crop_joints(out_dir, cams, options.crop_px)
         check_performer_found(sequence_label(entry), missing_centres, T, options)
     except BaseException:
         shutil.rmtree(out_dir, ignore_errors=True)
@@ -469,6 +476,54 @@ def _sequence_constants(
     return constants
 
 
+class _Cropper:
+    """The ``crops`` output's per-view crops: each camera's aligned video frames, cropped around
+    each frame's performer centre as it is found (``tcjax.crops``: ``crop_m`` at the centre's
+    depth, resized to ``crop_px``), through the full-resolution ``cams``."""
+
+    def __init__(self, entry: tc.SequenceEntry, slices: Mapping[str, slice],
+                 numbers: Sequence[int], cams: Sequence[cameras_lib.Camera],
+                 options: BuildOptions):
+        self.videos = [tc.iter_video_frames(entry.video(k), slices[f"cam{k}"].start,
+                                            slices[f"cam{k}"].stop) for k in numbers]
+        self.cams, self.options = list(cams), options
+
+    def __call__(self, centres_Bx3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The next ``B`` frame sets' crops ``(B, C, S, S, 3)`` uint8 BGR and boxes ``(B, C,
+        3)`` (x0, y0, side), around ``centres_Bx3`` (world metres)."""
+        S, side_m = self.options.crop_px, self.options.crop_m
+        crops = np.zeros((len(centres_Bx3), len(self.cams), S, S, 3), np.uint8)
+        boxes = np.zeros((len(centres_Bx3), len(self.cams), 3), np.float32)
+        for b, centre in enumerate(centres_Bx3):
+            for c, (cam, video) in enumerate(zip(self.cams, self.videos, strict=True)):
+                boxes[b, c] = crops_lib.crop_box(cam, centre, side_m)
+                crops[b, c] = crops_lib.crop_image(next(video), boxes[b, c], S)
+        return crops, boxes
+
+
+def _write_crop_joints(out_dir: Path, cams: Sequence[cameras_lib.Camera], crop_px: int) -> None:
+    """``joints_2d.npy`` (T, C, J, 2) full-image pixels, ``joints_2d_crop.npy`` (T, C, J, 2) and
+    ``joints_visible.npy`` (T, C, J) bool, from the scratch ``joints.npy`` (T, J, 3) metres and
+    ``crop_boxes.npy`` (T, C, 3): the ground truth projected with distortion into each view."""
+    # Read as frame_examples reads (the tfds test harness forbids np.load on paths here).
+    joints = np.array(np.lib.format.open_memmap(out_dir / "joints.npy", mode="r"))
+    boxes = np.array(np.lib.format.open_memmap(out_dir / "crop_boxes.npy", mode="r"))
+    T, J = joints.shape[:2]
+    full = np.zeros((T, len(cams), J, 2), np.float32)
+    in_crop = np.zeros_like(full)
+    visible = np.zeros((T, len(cams), J), bool)
+    for c, cam in enumerate(cams):
+        uv, depth = crops_lib.project_points(cam, joints.reshape(-1, 3))
+        full[:, c] = uv.reshape(T, J, 2)
+        depth = depth.reshape(T, J)
+        for t in range(T):
+            in_crop[t, c] = crops_lib.to_crop(full[t, c], boxes[t, c], crop_px)
+            visible[t, c] = crops_lib.inside_crop(in_crop[t, c], crop_px, depth[t])
+    for name, array in (("joints_2d", full), ("joints_2d_crop", in_crop),
+                        ("joints_visible", visible)):
+        scratch.save_array(out_dir / f"{name}.npy", array)
+
+
 def _write_frames(
     streams_in: Sequence[Iterator[np.ndarray]],
     rig: cameras_lib.Camera,
@@ -478,21 +533,29 @@ def _write_frames(
     hw: tuple[int, int],
     out_dir: Path,
     progress: Callable[[int], None] | None,
+    cropper: _Cropper | None = None,
 ) -> int:
-    """Writes ``volume_centre.npy`` (T, 3) and ``volume.npy`` (T, G, G, G) or ``mattes.npy``
-    (T, C, h, w) into ``out_dir``, one chunk of frame sets at a time from the per-camera matte
+    """Writes ``volume_centre.npy`` (T, 3) and ``volume.npy`` (T, G, G, G), ``mattes.npy``
+    (T, C, h, w), or ``crops.npy`` (T, C, S, S, 3) and ``crop_boxes.npy`` (T, C, 3) (with
+    ``cropper``) into ``out_dir``, one chunk of frame sets at a time from the per-camera matte
     ``streams_in``; returns how many frames had no performer (their centre is the last found)."""
+    C = len(streams_in)
     if options.output == "pvh":
         g = options.grid_size
         name, shape = "volume.npy", (T, g, g, g)
+    elif options.output == "mattes":
+        name, shape = "mattes.npy", (T, C, *hw)
     else:
-        name, shape = "mattes.npy", (T, len(streams_in), *hw)
+        name, shape = "crops.npy", (T, C, options.crop_px, options.crop_px, 3)
     # Ordinary writes, not a memory map: a full disk is an OSError naming the file, not SIGBUS.
     with (
         scratch.ArrayWriter(out_dir / "volume_centre.npy", np.float32, (T, 3)) as centre_T,
         scratch.ArrayWriter(out_dir / name, np.uint8, shape) as frames_out,
+        scratch.ArrayWriter(out_dir / "crop_boxes.npy", np.float32, (T, C, 3)) if cropper
+        else contextlib.nullcontext() as boxes_out,
     ):
-        return _write_chunks(streams_in, rig, box, options, T, hw, centre_T, frames_out, progress)
+        return _write_chunks(streams_in, rig, box, options, T, hw, centre_T, frames_out, progress,
+                             cropper, boxes_out)
 
 
 def _write_chunks(
@@ -505,9 +568,12 @@ def _write_chunks(
     centre_T: scratch.ArrayWriter,
     frames_out: scratch.ArrayWriter,
     progress: Callable[[int], None] | None,
+    cropper: _Cropper | None = None,
+    boxes_out: scratch.ArrayWriter | None = None,
 ) -> int:
-    """``_write_frames``'s loop: the T frames' centres and volumes (or mattes) appended to the
-    writers a chunk at a time; returns how many frames had no performer."""
+    """``_write_frames``'s loop: the T frames' centres and volumes (or mattes, or crops and
+    their boxes) appended to the writers a chunk at a time; returns how many frames had no
+    performer."""
     last_centre = (box[0] + box[1]) / 2
     missing_centres = 0
     # Every chunk has the same number of frame sets (the last padded with empty mattes), so the
@@ -526,7 +592,12 @@ def _write_chunks(
         centres = fill_missing_centres(centres, last_centre)
         last_centre = centres[-1]
         centre_T.append(centres)
-        frames_out.append(volumes[:B] if volumes is not None else chunk[:B])
+        if cropper is not None:
+            crops, boxes = cropper(centres)
+            frames_out.append(crops)
+            boxes_out.append(boxes)
+        else:
+            frames_out.append(volumes[:B] if volumes is not None else chunk[:B])
         if progress is not None:
             progress(B)
     return missing_centres

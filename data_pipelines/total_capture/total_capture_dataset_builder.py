@@ -75,9 +75,10 @@ def _features(options: BuildOptions) -> tfds.features.FeaturesDict:
     volume and mattes are mostly zeros, so zlib shrinks them several times over."""
     features: dict[str, tfds.features.FeatureConnector] = {"sequence": tfds.features.Text()}
     num_cameras = None if options.cameras is None else len(options.cameras)
-    spec = protocol.example_spec(options.output, options.grid_size, num_cameras)
+    spec = protocol.example_spec(options.output, options.grid_size, num_cameras,
+                                 options.crop_px)
     for key, (shape, dtype) in spec.items():
-        compress = key in ("volume", "mattes")
+        compress = key in ("volume", "mattes", "crops")
         features[key] = tfds.features.Tensor(
             shape=shape,
             dtype=dtype,
@@ -127,6 +128,19 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             description="As pvh, sampled as the paper's §3.1: 1 cm voxels from full-resolution "
             "mattes (pvh: 2 cm voxels from mattes at most 240 pixels wide).",
             options=BuildOptions(output="pvh", pvh_voxel_m=0.01, matte_width=None),
+        ),
+        TotalCaptureConfig(
+            name="crops",
+            description="Per frame and camera a square crop (64 px, BGR) of 2.2 m at the "
+            "performer centre's depth (the centre found from the mattes, no ground truth), with "
+            "the ground truth's 2-D joints in full-image and crop pixels and their visibility: "
+            "the CPM's input (Tri-CPM).",
+            options=BuildOptions(output="crops"),
+        ),
+        TotalCaptureConfig(
+            name="crops_paper",
+            description="As crops, at Wei et al.'s CPM input size: 368 px.",
+            options=BuildOptions(output="crops", crop_px=368),
         ),
         TotalCaptureConfig(
             name="mattes",
