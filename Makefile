@@ -7,7 +7,7 @@ RUN_STAMP := $(VENV)/.installed-run
 STAMP  := $(VENV)/.installed-dev
 TORCH_VENV ?= .venv-torch
 
-.PHONY: install test lint bench synth dataset train sweep eval demo cameras benchmark view
+.PHONY: install test lint bench synth dataset train sweep eval demo demo-tricpm cameras benchmark view
 
 # The pipeline's places. DATA is a TotalCapture root: a real download
 # (`make dataset DATA=/path/to/TotalCapture`, remembered in DATA_MEMO, so that the `make train`
@@ -36,7 +36,7 @@ install: $(STAMP)
 # JAX's persistent compilation cache for the pipeline's steps: a rerun after a change (a new
 # config, another dataset) skips the compilations it has seen.
 JAX_CACHE ?= $(CURDIR)/.cache/jax
-synth dataset train sweep eval demo cameras view: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
+synth dataset train sweep eval demo demo-tricpm cameras view: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
 # dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the
@@ -102,7 +102,7 @@ train: $(TRAIN_STAMP)
 $(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG))) experiments/__init__.py \
 		tcjax/main.py tcjax/pipeline.py tcjax/stages.py tcjax/trainer.py tcjax/input.py \
 		tcjax/checkpoint.py tcjax/metrics.py tcjax/imu.py tcjax/kinematics.py tcjax/pvh.py \
-		$(wildcard tcjax/models/*.py)
+		tcjax/tricpm.py tcjax/heatmaps.py tcjax/triangulation.py $(wildcard tcjax/models/*.py)
 	if [ -e $@ ]; then rm -rf $(WORKDIR); fi
 	$(PY) -m tcjax.main --config=$(CONFIG) --workdir=$(WORKDIR) \
 		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
@@ -138,6 +138,12 @@ view: $(VIEW_STAMP) $(TRAIN_STAMP)
 # Always the synthetic capture and the demo config, whatever DATA and CONFIG say.
 demo:
 	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py
+
+# Tri-CPM (experiments/demo.py:tricpm) on the demo's capture: the crops config beside pvh, every
+# stage and Tri-CPM's (the CPM, its LSTM, its fusion) in a workdir of their own.
+demo-tricpm:
+	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py:tricpm \
+		DATASET_CONFIGS=pvh,crops WORKDIR=work/demo_tricpm RESULTS=results/demo_tricpm
 
 # Seen and unseen cameras (experiments/cameras.py) on the demo's capture: trained on cameras
 # 1, 3, 5, 7; one table on those, one on cameras 2, 4, 6, 8 (results/cameras/*_cameras/).

@@ -26,8 +26,9 @@ from experiments import base_config, parse_arg, shrink_to_runlocal
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
-    """``arg``: ``runlocal`` (tiny nets, two steps per stage)."""
-    args = parse_arg(arg, runlocal=False)
+    """``arg``: ``tricpm`` (Tri-CPM's runs too: ``make demo-tricpm``), ``runlocal`` (tiny
+    nets, two steps per stage)."""
+    args = parse_arg(arg, tricpm=False, runlocal=False)
     config = base_config()
     # Narrow layers: the machine has two cores. Winograd's 3³ convolutions are the fastest on
     # CPU (benchmarks/convnet_bench.py). 50 % dropout on 16 channels slows learning (400 steps:
@@ -47,6 +48,19 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # The paper's fusion rate (1e-4) moves a freshly initialised layer slowly; its steps are
     # cheap (well under a millisecond), so it gets many.
     config.fusion.train.update(batch_size=64, num_steps=2000, eval_every_steps=500)
+    # Tri-CPM (make demo-tricpm; config.stages' "tricpm"): a CPM of 3 stages on the crops
+    # config's 64-px crops (tcjax.models.cpm.DEMO_SIZE; stride 4, 16² belief maps), Gaussians of
+    # 3 px, and a rejection whose weight is ½ at 6 px of these 240-px frames, falling off over
+    # about 5 px (the paper gives neither a nor b).
+    config.cpm.update(dataset="total_capture/crops", sigma_px=3.0, a=0.75, b=-4.5)
+    config.cpm.model.update(num_stages=3, trunk_features=(32, 32), trunk_kernels=(5, 5),
+                            image_features=32, image_kernel=5, stage1_features=(64, 64),
+                            stage1_kernels=(5, 1), stage_features=(32, 32, 32),
+                            stage_kernels=(7, 7, 1), pool_window=2, centre_sigma_px=None)
+    config.cpm.train.update(learning_rate=1e-3, batch_size=16, eval_batch_size=16,
+                            num_steps=600, eval_every_steps=200)
+    if args.tricpm:
+        config.stages = (*config.stages, "tricpm")
     if args.runlocal:
         shrink_to_runlocal(config)
     return config

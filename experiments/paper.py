@@ -42,6 +42,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     args = parse_arg(arg, convnet_lr=1e-4, runlocal=False)
     config = base_config()
     config.data.name = "total_capture/pvh_paper"
+    # Tri-CPM (--stages=...,tricpm): Wei et al.'s CPM (the base config's) on 368-px crops.
+    config.cpm.dataset = "total_capture/crops_paper"
+    config.cpm.train.update(batch_size=16, eval_batch_size=32, num_steps=100_000,
+                            eval_every_steps=5_000, log_every_steps=100)
     config.data.worker_count = 8
     config.pvh.train.update(learning_rate=args.convnet_lr, batch_size=32, eval_batch_size=256,
                             num_steps=150_000, eval_every_steps=5_000, log_every_steps=100)

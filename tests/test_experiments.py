@@ -247,3 +247,16 @@ def test_a_point_whose_summary_was_cut_short_has_no_result(tmp_path):
     assert [r["point"] for r in rows] == [sweep.point_name(good), sweep.point_name(cut)]
     assert rows[0]["val_mpjpe_mm"] == 50.0 and rows[0]["pvh_mm"] == 50.0
     assert rows[1]["val_mpjpe_mm"] is None
+
+
+def test_the_demos_cpm_is_the_models_demo_size_and_its_rejection_scales_with_its_frames():
+    from experiments import h36m
+
+    for config in (demo.get_config(), h36m.get_config("demo")):
+        assert config.cpm.model.to_dict() == cpm.DEMO_SIZE
+        assert config.cpm.sigma_px == cpm.DEMO_SIGMA_PX
+        # E = ½ where a·x + b = 0: 6 px of the demo's 240-px frames, 40 px of 1920-px ones.
+        assert -config.cpm.b / config.cpm.a == pytest.approx(6.0)
+    paper = parse(f"--config={PAPER}")
+    assert -paper.cpm.b / paper.cpm.a == pytest.approx(40.0)
+    assert paper.cpm.dataset == "total_capture/crops_paper"
