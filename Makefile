@@ -24,7 +24,7 @@ TFDS_DIR   ?= data/tfds/$(notdir $(abspath $(DATA)))
 # The builder configs `make dataset` builds (comma-separated): pvh (every camera), pvh_cams1357,
 # pvh_cams2468 (camera subsets), pvh_paper (§3.1's 1 cm voxels from full-resolution mattes, what
 # experiments/paper.py reads), mattes.
-DATASET_CONFIGS ?= $(if $(filter paper,$(EXPERIMENT)),pvh_paper,pvh)
+DATASET_CONFIGS ?= $(if $(filter paper,$(EXPERIMENT)),pvh_paper$(comma)crops_paper,pvh)
 CONFIG     ?= experiments/demo.py
 EXPERIMENT := $(basename $(notdir $(firstword $(subst :, ,$(CONFIG)))))
 WORKDIR    ?= work/$(EXPERIMENT)

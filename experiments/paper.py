@@ -1,11 +1,12 @@
 """The paper's hyperparameters on the full TotalCapture (Trumble et al., BMVC 2017, §3.2).
 
 Build the dataset first (``make dataset DATA=<TotalCapture root> CONFIG=experiments/paper.py``,
-the builder config ``pvh_paper`` into ``data/tfds/<root's folder name>``), then on a GPU machine
+the builder configs ``pvh_paper`` and ``crops_paper`` into ``data/tfds/<root's folder name>``),
+then on a GPU machine
 ``make train CONFIG=experiments/paper.py``, or::
 
     python -m data_pipelines.total_capture --manual_dir <root> --data_dir data/tfds/TotalCapture \
-        --config pvh_paper
+        --config pvh_paper,crops_paper
     python -m tcjax.main --config=experiments/paper.py --workdir=work/paper \
         --config.data.data_dir=data/tfds/TotalCapture
 
@@ -42,7 +43,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     args = parse_arg(arg, convnet_lr=1e-4, runlocal=False)
     config = base_config()
     config.data.name = "total_capture/pvh_paper"
-    # Tri-CPM (--stages=...,tricpm): Wei et al.'s CPM (the base config's) on 368-px crops.
+    # Tri-CPM, the paper's other vision system (Table 3's Tri-CPM rows): Wei et al.'s CPM (the
+    # base config's) on 368-px crops.
+    config.stages = (*config.stages, "tricpm")
     config.cpm.dataset = "total_capture/crops_paper"
     config.cpm.train.update(batch_size=16, eval_batch_size=32, num_steps=100_000,
                             eval_every_steps=5_000, log_every_steps=100)

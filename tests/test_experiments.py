@@ -84,7 +84,8 @@ def test_the_paper_config_builds_the_papers_networks():
     # config holds a copy of tcjax.models.cpm.PAPER_SIZE).
     assert config.cpm.model.to_dict() == cpm.PAPER_SIZE
     assert (config.cpm.sigma_px, config.cpm.dataset) == (cpm.PAPER_SIGMA_PX,
-                                                         "total_capture/crops")
+                                                         "total_capture/crops_paper")
+    assert "tricpm" in config.stages
     assert parse(f"--config={PAPER}:convnet_lr=3e-5").pvh.train.learning_rate == 3e-5
 
 
