@@ -139,11 +139,20 @@ view: $(VIEW_STAMP) $(TRAIN_STAMP)
 demo:
 	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py
 
-# Tri-CPM (experiments/demo.py:tricpm) on the demo's capture: the crops config beside pvh, every
-# stage and Tri-CPM's (the CPM, its LSTM, its fusion) in a workdir of their own.
-demo-tricpm:
-	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py:tricpm \
-		DATASET_CONFIGS=pvh,crops WORKDIR=work/demo_tricpm RESULTS=results/demo_tricpm
+# Tri-CPM (experiments/demo.py:tricpm) added to the demo: its trained workdir (make demo's,
+# reused), the crops config of its capture, then Tri-CPM's runs (the CPM, its LSTM, its fusion)
+# in that workdir and the evaluation with their rows → results/demo_tricpm.
+TRICPM_STAMP := work/demo/.complete-tricpm
+demo-tricpm: $(TRICPM_STAMP)
+	@cat results/demo_tricpm/evaluation.md
+$(TRICPM_STAMP): tcjax/tricpm.py tcjax/heatmaps.py tcjax/models/cpm.py experiments/demo.py
+	@$(MAKE) --no-print-directory train DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py
+	@$(MAKE) --no-print-directory dataset DATA=$(SYNTH_DIR) DATASET_CONFIGS=crops
+	$(PY) -m tcjax.main --config=experiments/demo.py:tricpm --workdir=work/demo \
+		--config.data.data_dir=data/tfds/synth --stages=tricpm
+	$(PY) -m tcjax.evaluate --workdir=work/demo --out=results/demo_tricpm --capture=$(SYNTH_DIR) \
+		--config=experiments/demo.py:tricpm --data_dir=data/tfds/synth > /dev/null
+	touch $@
 
 # Seen and unseen cameras (experiments/cameras.py) on the demo's capture: trained on cameras
 # 1, 3, 5, 7; one table on those, one on cameras 2, 4, 6, 8 (results/cameras/*_cameras/).

@@ -250,11 +250,12 @@ def test_a_point_whose_summary_was_cut_short_has_no_result(tmp_path):
     assert rows[1]["val_mpjpe_mm"] is None
 
 
-def test_the_demos_cpm_is_the_models_demo_size_and_its_rejection_scales_with_its_frames():
+def test_the_demos_cpm_maps_its_crops_finely_and_its_rejection_scales_with_its_frames():
     from experiments import h36m
 
     for config in (demo.get_config(), h36m.get_config("demo")):
-        assert config.cpm.model.to_dict() == cpm.DEMO_SIZE
+        model = nnx.eval_shape(lambda c=config: cpm.CPM(21, **c.cpm.model, rngs=nnx.Rngs(0)))
+        assert model.stride == 4  # 16² belief maps of the 64-px crops, as DEMO_SIZE's
         assert config.cpm.sigma_px == cpm.DEMO_SIGMA_PX
         # E = ½ where a·x + b = 0: 6 px of the demo's 240-px frames, 40 px of 1920-px ones.
         assert -config.cpm.b / config.cpm.a == pytest.approx(6.0)
