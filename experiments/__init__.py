@@ -124,6 +124,21 @@ def base_config() -> ml_collections.ConfigDict:
     return config
 
 
+def use_demo_cpm(config: ml_collections.ConfigDict) -> None:
+    """Sets ``config.cpm`` in place to the CPU demos' Tri-CPM: a CPM of 2 stages, 16 channels
+    wide, on the crops configs' 64-px crops (stride 4: 16² belief maps; a sixth of
+    tcjax.models.cpm.DEMO_SIZE's work per crop, which took 1.5 s a step of 32 on a 2-core VM),
+    Gaussians of 3 px, and a rejection whose weight is ½ at 6 px of the demos' 240-px frames,
+    falling off over about 5 px (the paper gives neither a nor b)."""
+    config.cpm.update(sigma_px=3.0, a=0.75, b=-4.5)
+    config.cpm.model.update(num_stages=2, trunk_features=(16, 16), trunk_kernels=(5, 5),
+                            image_features=16, image_kernel=5, stage1_features=(32, 32),
+                            stage1_kernels=(5, 1), stage_features=(16, 16, 16),
+                            stage_kernels=(7, 7, 1), pool_window=2, centre_sigma_px=None)
+    config.cpm.train.update(learning_rate=1e-3, batch_size=16, eval_batch_size=16,
+                            num_steps=600, eval_every_steps=200)
+
+
 def shrink_to_runlocal(config: ml_collections.ConfigDict) -> None:
     """Shrinks ``config`` in place to the ``runlocal`` setting, for tests and smoke checks: tiny
     layers, two steps per stage, read in the main process; the structure (stages, layer

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import ml_collections
 
-from experiments import base_config, parse_arg, shrink_to_runlocal
+from experiments import base_config, parse_arg, shrink_to_runlocal, use_demo_cpm
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
@@ -48,18 +48,9 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # The paper's fusion rate (1e-4) moves a freshly initialised layer slowly; its steps are
     # cheap (well under a millisecond), so it gets many.
     config.fusion.train.update(batch_size=64, num_steps=2000, eval_every_steps=500)
-    # Tri-CPM (make demo-tricpm; config.stages' "tricpm"): a CPM of 2 stages, 16 channels wide,
-    # on the crops config's 64-px crops (stride 4: 16² belief maps; a sixth of
-    # tcjax.models.cpm.DEMO_SIZE's work per crop, which took 1.5 s a step of 32 here), Gaussians
-    # of 3 px, and a rejection whose weight is ½ at 6 px of these 240-px frames, falling off
-    # over about 5 px (the paper gives neither a nor b).
-    config.cpm.update(dataset="total_capture/crops", sigma_px=3.0, a=0.75, b=-4.5)
-    config.cpm.model.update(num_stages=2, trunk_features=(16, 16), trunk_kernels=(5, 5),
-                            image_features=16, image_kernel=5, stage1_features=(32, 32),
-                            stage1_kernels=(5, 1), stage_features=(16, 16, 16),
-                            stage_kernels=(7, 7, 1), pool_window=2, centre_sigma_px=None)
-    config.cpm.train.update(learning_rate=1e-3, batch_size=16, eval_batch_size=16,
-                            num_steps=600, eval_every_steps=200)
+    # Tri-CPM (make demo-tricpm; config.stages' "tricpm") on the crops config.
+    config.cpm.dataset = "total_capture/crops"
+    use_demo_cpm(config)
     if args.tricpm:
         config.stages = (*config.stages, "tricpm")
     if args.runlocal:

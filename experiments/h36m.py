@@ -33,7 +33,7 @@ import itertools
 
 import ml_collections
 
-from experiments import base_config, parse_arg, shrink_to_runlocal
+from experiments import base_config, parse_arg, shrink_to_runlocal, use_demo_cpm
 
 TRAIN_SUBJECTS = (1, 5, 6, 7, 8)
 ACTIONS = (
@@ -73,13 +73,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
         config.lstm.model.update(hidden_size=128)
         config.lstm.train.update(batch_size=64, eval_batch_size=256, num_steps=400,
                                  eval_every_steps=200, log_every_steps=50)
-        config.cpm.update(sigma_px=3.0, a=0.75, b=-4.5)
-        config.cpm.model.update(num_stages=2, trunk_features=(16, 16), trunk_kernels=(5, 5),
-                                image_features=16, image_kernel=5, stage1_features=(32, 32),
-                                stage1_kernels=(5, 1), stage_features=(16, 16, 16),
-                                stage_kernels=(7, 7, 1), pool_window=2, centre_sigma_px=None)
-        config.cpm.train.update(learning_rate=1e-3, batch_size=16, eval_batch_size=16,
-                                num_steps=600, eval_every_steps=200)
+        use_demo_cpm(config)
     if args.runlocal:
         shrink_to_runlocal(config)
     return config
