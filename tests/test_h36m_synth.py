@@ -94,3 +94,27 @@ def test_the_cameras_surround_the_area_at_head_height():
     centres = np.stack([np.asarray(cameras_lib.camera_centre(c)) for c in rig])
     assert np.all((1.3 < centres[:, 1]) & (centres[:, 1] < 1.8))
     assert [(c.height, c.width) for c in rig] == [(202, 200), (200, 200), (200, 200), (202, 200)]
+
+
+def test_crops_hold_the_joints_and_the_performer(index):
+    """Config crops on one sequence: the box from the masks' centre holds the joints, which
+    project into the crop where the performer is (brighter than the dark room is not assumed:
+    the joints' crop pixels are compared with the crop's own silhouette, the mask cropped)."""
+    from data_pipelines.human36m import crops as h36m_crops
+    from tcjax import crops
+
+    entry = next(e for e in index.sequences if e.label == "S11/Photo 1")
+    plan, _ = sequence.plan_sequence(entry, index.camera_file,
+                                     h36m.load_camera_json(index.camera_file))
+    options = BuildOptions(output="crops", crop_px=32)
+    examples = list(h36m_crops.crop_examples(plan, options))
+    assert [int(e["frame"]) for _, e in examples] == list(range(0, plan.num_frames, 5))
+    for _, ex in examples:
+        assert ex["crops"].shape == (4, 32, 32, 3) and ex["joints_visible"].mean() > 0.9
+        for c, cam_id in enumerate(CAMERA_IDS):
+            mask = h36m.read_masks(entry.masks[cam_id], [int(ex["frame"])])[0]
+            cropped = crops.crop_image(mask.astype(np.uint8)[..., None] * 255,
+                                       ex["crop_boxes"][c], 32)[..., 0]
+            uv = np.round(ex["joints_2d_crop"][c][ex["joints_visible"][c]]).astype(int)
+            uv = np.clip(uv, 0, 31)
+            assert (cropped[uv[:, 1], uv[:, 0]] > 0).mean() > 0.8

@@ -20,7 +20,7 @@ import dataclasses
 
 import tensorflow_datasets as tfds
 
-from data_pipelines.human36m import sequence
+from data_pipelines.human36m import crops, sequence
 from data_pipelines.human36m.options import BuildOptions
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
@@ -127,14 +127,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
 
     def _generate_examples(self, plans: list[sequence.SequencePlan]):
         """Yields (key, example) for every kept frame of every sequence of a split."""
-        make = sequence.pvh_examples if self.options.output == "pvh" else _crop_examples
+        make = sequence.pvh_examples if self.options.output == "pvh" else crops.crop_examples
         for plan in plans:
             yield from make(plan, self.options)
         self.info.metadata.update(
             {"sequences": {k: self._reports[k] for k in sorted(self._reports)}})
-
-
-def _crop_examples(plan, options):
-    from data_pipelines.human36m import crops
-
-    return crops.crop_examples(plan, options)

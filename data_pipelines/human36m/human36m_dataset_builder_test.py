@@ -25,7 +25,6 @@ class Human36mTest(tfds.testing.DatasetBuilderTestCase):
 
     DATASET_CLASS = human36m_dataset_builder.Builder
     SPLITS = {"train": 10, "test": 7}
-    BUILDER_CONFIG_NAMES_TO_TEST = ["pvh"]
 
 
 if __name__ == "__main__":
