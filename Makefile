@@ -155,3 +155,37 @@ BENCHMARK_SYNTH_ARGS ?= --subjects 5 --frames 150 --width 240 --height 136 --see
 benchmark:
 	@$(MAKE) --no-print-directory eval SYNTH_DIR=$(BENCHMARK_DIR) DATA=$(BENCHMARK_DIR) \
 		SYNTH_ARGS="$(BENCHMARK_SYNTH_ARGS)" CONFIG=experiments/benchmark.py
+
+# --- Human3.6M (docs/human36m.md) ---------------------------------------------------------------
+# H36M_DATA is a Human3.6M release root (`make dataset-h36m H36M_DATA=/path/to/h36m`, with the
+# community camera-parameters.json copied into it), else the synthetic release: 7 subjects × 30
+# sequences × 50 frames, 4 cameras at 200×200 / 200×202.
+H36M_SYNTH_DIR  ?= data/synth_h36m
+H36M_SYNTH_ARGS ?= --frames 50 --width 200 --height 200 --seed 0
+H36M_DATA       ?= $(H36M_SYNTH_DIR)
+H36M_TFDS_DIR   ?= data/tfds/$(notdir $(abspath $(H36M_DATA)))
+H36M_CONFIGS    ?= pvh
+H36M_STAMP      := $(VENV)/.installed-h36m
+H36M_SYNTH_STAMP   := $(H36M_SYNTH_DIR)/.complete
+H36M_DATASET_STAMP := $(H36M_TFDS_DIR)/.complete-h36m-$(subst $(comma),-,$(H36M_CONFIGS))
+ifeq ($(H36M_DATA),$(H36M_SYNTH_DIR))
+H36M_DATA_DEP := $(H36M_SYNTH_STAMP)
+endif
+
+.PHONY: synth-h36m dataset-h36m
+$(H36M_STAMP): $(RUN_STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[h36m]'
+	touch $@
+
+synth-h36m: $(H36M_SYNTH_STAMP)
+$(H36M_SYNTH_STAMP): $(H36M_STAMP) tcjax/synth/human36m.py $(wildcard tcjax/formats/human36m/*.py)
+	$(PY) -m tcjax.synth.human36m --out $(H36M_SYNTH_DIR) --workers $(WORKERS) $(H36M_SYNTH_ARGS)
+	touch $@
+
+dataset-h36m: $(H36M_DATASET_STAMP)
+$(H36M_DATASET_STAMP): $(H36M_STAMP) $(H36M_DATA_DEP) tcjax/protocol_h36m.py tcjax/pvh.py \
+		tcjax/crops.py $(wildcard tcjax/formats/human36m/*.py) \
+		$(filter-out %_test.py,$(wildcard data_pipelines/human36m/*.py))
+	$(PY) -m data_pipelines.human36m --manual_dir $(H36M_DATA) --data_dir $(H36M_TFDS_DIR) \
+		--config $(H36M_CONFIGS) --overwrite
+	touch $@
