@@ -118,3 +118,21 @@ def test_crops_hold_the_joints_and_the_performer(index):
             uv = np.round(ex["joints_2d_crop"][c][ex["joints_visible"][c]]).astype(int)
             uv = np.clip(uv, 0, 31)
             assert (cropped[uv[:, 1], uv[:, 0]] > 0).mean() > 0.8
+
+
+def test_a_missing_or_unreadable_file_fails_naming_it(tmp_path):
+    import shutil
+
+    root = tmp_path / "release"
+    shutil.copytree(DUMMY, root)
+    h36m.mask_path(root, 1, "Directions", "58860488").unlink()
+    bad_video = h36m.video_path(root, 11, "Photo", "55011271")
+    bad_video.write_bytes(b"\0" * 100)  # not the known corrupt one: an error, not a skip
+    index = h36m.index_release(root)
+    data = h36m.load_camera_json(index.camera_file)
+    by = {e.label: e for e in index.sequences}
+    missing = h36m.mask_path(root, 1, "Directions", "58860488")
+    with pytest.raises(tc.FormatError, match=f"^{missing}: file not found"):
+        sequence.plan_sequence(by["S1/Directions"], index.camera_file, data)
+    with pytest.raises(tc.FormatError, match=f"^{bad_video}: OpenCV cannot open"):
+        sequence.plan_sequence(by["S11/Photo"], index.camera_file, data)
