@@ -17,6 +17,8 @@ before the first frame is built. Sequences are built in the calling process.
 from __future__ import annotations
 
 import dataclasses
+import logging
+import time
 
 import tensorflow_datasets as tfds
 
@@ -25,6 +27,8 @@ from data_pipelines.human36m.options import BuildOptions
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
 from tcjax.protocol_h36m import CAMERA_IDS, H36M_17, PROTOCOL, example_spec
+
+logger = logging.getLogger(__name__)
 
 _HOMEPAGE = "http://vision.imar.ro/human3.6m/"
 
@@ -128,7 +132,12 @@ class Builder(tfds.core.GeneratorBasedBuilder):
     def _generate_examples(self, plans: list[sequence.SequencePlan]):
         """Yields (key, example) for every kept frame of every sequence of a split."""
         make = sequence.pvh_examples if self.options.output == "pvh" else crops.crop_examples
-        for plan in plans:
-            yield from make(plan, self.options)
+        for i, plan in enumerate(plans, start=1):
+            start, n = time.perf_counter(), 0
+            for key, example in make(plan, self.options):
+                n += 1
+                yield key, example
+            logger.info("%s: %d examples (%d/%d sequences, %.1f s)", plan.entry.label, n, i,
+                        len(plans), time.perf_counter() - start)
         self.info.metadata.update(
             {"sequences": {k: self._reports[k] for k in sorted(self._reports)}})
