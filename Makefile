@@ -36,7 +36,7 @@ install: $(STAMP)
 # JAX's persistent compilation cache for the pipeline's steps: a rerun after a change (a new
 # config, another dataset) skips the compilations it has seen.
 JAX_CACHE ?= $(CURDIR)/.cache/jax
-synth dataset train sweep eval demo demo-tricpm cameras view: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
+synth dataset train sweep eval demo demo-tricpm demo-h36m cameras view: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
 # dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the
@@ -204,3 +204,26 @@ $(H36M_DATASET_STAMP): $(H36M_STAMP) $(H36M_DATA_DEP) tcjax/protocol_h36m.py tcj
 	$(PY) -m data_pipelines.human36m --manual_dir $(H36M_DATA) --data_dir $(H36M_TFDS_DIR) \
 		--config $(H36M_CONFIGS) --overwrite
 	touch $@
+
+# Table 2 (experiments/h36m.py; vision only): the ConvNet and its LSTM on the pvh config, scored
+# per action on S9 and S11 → $(H36M_RESULTS). `make demo-h36m`: the synthetic release with the
+# config's demo sizes; `make demo-h36m H36M_DATA=<root> H36M_CONFIG=experiments/h36m.py` the
+# real one at the paper's.
+H36M_CONFIG   ?= experiments/h36m.py:demo
+H36M_WORKDIR  ?= work/h36m_demo
+H36M_RESULTS  ?= results/h36m_demo
+H36M_TRAIN_STAMP := $(H36M_WORKDIR)/.complete
+.PHONY: demo-h36m
+demo-h36m: $(H36M_RESULTS)/metrics.json
+	@cat $(H36M_RESULTS)/evaluation.md
+$(H36M_TRAIN_STAMP): $(H36M_DATASET_STAMP) experiments/h36m.py experiments/__init__.py \
+		tcjax/main.py tcjax/pipeline.py tcjax/stages.py tcjax/trainer.py tcjax/input.py \
+		tcjax/checkpoint.py tcjax/pvh.py $(wildcard tcjax/models/*.py)
+	if [ -e $@ ]; then rm -rf $(H36M_WORKDIR); fi
+	$(PY) -m tcjax.main --config=$(H36M_CONFIG) --workdir=$(H36M_WORKDIR) \
+		--config.data.data_dir=$(H36M_TFDS_DIR) $(ARGS)
+	touch $@
+$(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) tcjax/evaluate.py tcjax/table2.py \
+		tcjax/tables.py tcjax/scoring.py tcjax/figures.py
+	$(PY) -m tcjax.evaluate --workdir=$(H36M_WORKDIR) --out=$(H36M_RESULTS) \
+		--config=$(H36M_CONFIG) --data_dir=$(H36M_TFDS_DIR) > /dev/null

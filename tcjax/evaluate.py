@@ -54,7 +54,18 @@ from absl import app, flags
 from flax import nnx
 from ml_collections import config_flags
 
-from tcjax import figures, files, protocol, scoring, stages, table2, tables, trainer, tricpm
+from tcjax import (
+    figures,
+    files,
+    protocol,
+    protocol_h36m,
+    scoring,
+    stages,
+    table2,
+    tables,
+    trainer,
+    tricpm,
+)
 from tcjax.cameras import Camera, num_cameras, scale_image
 from tcjax.formats import totalcapture as tc
 from tcjax.input import CropFrameSource, open_source
@@ -505,7 +516,9 @@ def evaluate_actions(arrays: Mapping[str, np.ndarray], workdir: Path, out: Path,
     if pictures:
         made.append(figures.plot_per_joint_errors(
             streams, truth, out / "per_joint_errors.png",
-            joint_names=[f"joint {j}" for j in range(truth.shape[1])],
+            joint_names=(protocol_h36m.H36M_17.names
+                         if truth.shape[1] == protocol_h36m.NUM_JOINTS
+                         else [f"joint {j}" for j in range(truth.shape[1])]),
             title=f"Per-joint MPJPE over {frames['scored']} test frames"))
         subject, take = int(subjects[0]), str(takes[0])
         rows = np.flatnonzero((subjects == subject) & (takes == take))

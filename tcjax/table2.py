@@ -23,13 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from tcjax import metrics, scoring, tables
+from tcjax import metrics, protocol_h36m, scoring, tables
 from tcjax.tables import STREAM_NAMES
 
-ACTIONS: tuple[str, ...] = (
-    "Directions", "Discussion", "Eating", "Greeting", "Phoning", "Photo", "Posing", "Purchases",
-    "Sitting", "SittingDown", "Smoking", "Waiting", "WalkDog", "Walking", "WalkTogether",
-)  # fmt: skip
+ACTIONS: tuple[str, ...] = protocol_h36m.ACTIONS
 """Human3.6M's 15 actions by their canonical names (the builder's ``action``), in Table 2's
 order."""
 
