@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import grain
-import jax
 import numpy as np
 import tensorflow_datasets as tfds
 
@@ -210,6 +209,17 @@ def ordered_batches(
     return _iterate(ds.batch(batch_size, drop_remainder=False), worker_count)
 
 
+def _check_rows(rows: tuple[int, int], batch_size: int) -> int:
+    """The number of rows in ``rows`` = (start, stop), one of the equal blocks of a batch;
+    ValueError otherwise."""
+    start, stop = rows
+    local = stop - start
+    if not (0 <= start < stop <= batch_size) or batch_size % local or start % local:
+        raise ValueError(f"rows: expected one of the equal blocks of a batch of {batch_size}, "
+                         f"got {rows}")
+    return local
+
+
 def training_batches(
     source: Sequence[Any],
     operations: Sequence[grain.transforms.Map],
@@ -218,24 +228,43 @@ def training_batches(
     seed: int,
     start: int = 0,
     worker_count: int = 0,
+    rows: tuple[int, int] | None = None,
 ) -> Iterator[dict[str, np.ndarray]]:
-    """Endless shuffled full batches of ``source``, from batch number ``start`` on.
+    """Endless shuffled full batches of ``source``, from batch number ``start`` on; of each
+    batch only its rows ``rows`` = (start, stop) (default all: ``(0, batch_size)``).
 
     Epochs are reshuffled from ``seed`` (grain's per-epoch shuffle), and batch k is a pure
     function of (source, seed, k), so a run resumed at step k reads exactly the batches an
     uninterrupted one would: the data position needs no state of its own. With several JAX
-    processes each reads its own shard of the records (its share of the global batch).
+    processes each reads only the rows of batch k that its devices hold (``rows``, from
+    tcjax.distributed.local_rows): the global batch is the one-process batch, whatever the
+    number of processes. (Grain's ShardByJaxProcess would give each process a shuffle of its own
+    share of the records instead, so the global batch would change with the process count.)
     """
     if len(source) < batch_size:
         raise ValueError(
             f"source: needs at least batch_size={batch_size} records, got {len(source)}")
-    ds = grain.MapDataset.source(source)
-    if jax.process_count() > 1:
-        ds = ds[jax.process_index()::jax.process_count()]
-    ds = ds.shuffle(seed=seed).repeat()
+    rows = (0, batch_size) if rows is None else rows
+    local = _check_rows(rows, batch_size)
+    ds = grain.MapDataset.source(source).shuffle(seed=seed).repeat()
     for op in operations:
         ds = ds.map(op)
-    return _iterate(ds.batch(batch_size, drop_remainder=True)[start:], worker_count)
+    # Lazy: blocks of `local` consecutive records; block q of every batch_size / local is this
+    # process's part of a batch, and only its records are ever read.
+    ds = ds.batch(local, drop_remainder=True)[rows[0] // local::batch_size // local]
+    return _iterate(ds[start:], worker_count)
+
+
+def batch_rows(num_records: int, batch_size: int, rows: tuple[int, int]) -> np.ndarray:
+    """The record indices ``(K * (stop - start),)`` that rows ``rows`` = (start, stop) of each
+    of the ``K = ceil(num_records / batch_size)`` batches of an ordered pass hold, the last
+    batch padded by repeating the last record (so every batch has one shape)."""
+    _check_rows(rows, batch_size)
+    if num_records < 1:
+        raise ValueError("source: no records to read")
+    k = -(-num_records // batch_size)
+    padded = np.minimum(np.arange(k * batch_size), num_records - 1).reshape(k, batch_size)
+    return padded[:, rows[0]:rows[1]].reshape(-1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -437,11 +466,6 @@ class WindowSource:
 
 # ---------------------------------------------------------------------------------------------
 # Batches of one compiled shape.
-
-
-def pad_rows(x: np.ndarray, rows: int) -> np.ndarray:
-    """Pads axis 0 to ``rows`` by repeating the last row, so one compiled shape serves all."""
-    return np.concatenate([x, np.repeat(x[-1:], rows - len(x), axis=0)]) if len(x) < rows else x
 
 
 def finite_rows(windows: np.ndarray, *arrays: NpyArray | np.ndarray) -> np.ndarray:

@@ -71,18 +71,24 @@ class MetricWriter:
 
     Opened at ``step`` (the restored checkpoint's, 0 for a fresh run), it first drops what an
     interrupted run logged after that step (see the module docstring). Close it (or use it as a
-    context manager) to flush the event file.
+    context manager) to flush the event file. ``enabled=False`` (every process of a
+    multi-process run but process 0, tcjax.distributed) touches no file and writes nothing.
     """
 
-    def __init__(self, directory: Path, step: int = 0):
-        directory.mkdir(parents=True, exist_ok=True)
+    def __init__(self, directory: Path, step: int = 0, enabled: bool = True):
         self.path = directory / JSONL_NAME
-        keep_until(self.path, step)
-        self.tensorboard = tensorboard_writer(directory / TENSORBOARD_DIR, step)
+        self.enabled = enabled
+        self.tensorboard = None
+        if enabled:
+            directory.mkdir(parents=True, exist_ok=True)
+            keep_until(self.path, step)
+            self.tensorboard = tensorboard_writer(directory / TENSORBOARD_DIR, step)
         self.tensorboard_dir = None if self.tensorboard is None else directory / TENSORBOARD_DIR
 
     def write(self, step: int, values: Mapping[str, float]) -> None:
         """One JSON line ``{"step": step, **values}``, and one scalar per value at ``step``."""
+        if not self.enabled:
+            return
         with self.path.open("a") as f:
             f.write(json.dumps({"step": step, **values}) + "\n")
         if self.tensorboard is not None:

@@ -14,6 +14,12 @@ the optimiser keeps it in its state) and ``examples_per_s``, and one per validat
 
 Randomness: a run gets (init, data, loop) keys; each step folds the step into the loop key, and
 batch k is a function of the data key and k, so resuming replays exactly.
+
+Many processes (tcjax.distributed): the mesh spans every process's devices and the step is
+unchanged. Each process loads only the rows of global batch k that its devices hold, so batch k,
+and with it every step, is the same whatever the number of processes for one number of devices;
+predictions are gathered into every process; metrics are written by process 0, checkpoints by
+orbax on all processes together.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from tcjax import files, metrics, progress
+from tcjax import distributed, files, metrics, progress
 from tcjax import input as tcinput
 from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
 from tcjax.metric_writer import MetricWriter
@@ -166,29 +172,38 @@ class Trainer:
         return self.task.predict(model, batch, None)
 
     def shard(self, batch: Mapping[str, np.ndarray]) -> dict[str, jax.Array]:
-        """This process's share of a batch → global arrays split over the mesh's data axis."""
+        """This process's share of a batch (the rows :meth:`local_rows` names) → global arrays
+        split over the mesh's data axis."""
         return {
             k: jax.make_array_from_process_local_data(self.batch_sharding, np.asarray(v))
             for k, v in batch.items()
         }
 
+    def local_rows(self, batch_size: int) -> tuple[int, int]:
+        """``(start, stop)``: the rows of a global batch of ``batch_size`` that this process
+        loads (all of them in a one-process run)."""
+        return distributed.local_rows(self.batch_sharding, batch_size)
+
     def predict_source(
         self, state: TrainState, source: Sequence[Any], operations: Sequence[Any], *,
         batch_size: int, worker_count: int = 0,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Predictions and targets ``(N, J, 3)`` for all of ``source``.
+        """Predictions and targets ``(N, J, 3)`` for all of ``source``, in every process.
 
-        The last batch is padded to ``batch_size`` so one compiled shape serves the whole pass.
+        The last batch is padded (its last record repeated) to ``batch_size`` so one compiled
+        shape serves the whole pass. Each process reads its rows of every batch; predictions
+        and targets are gathered from all.
         """
-        loader = tcinput.ordered_batches(source, operations, batch_size=batch_size,
+        rows = self.local_rows(batch_size)
+        mine = tcinput.SubsetSource(source, tcinput.batch_rows(len(source), batch_size, rows))
+        loader = tcinput.ordered_batches(mine, operations, batch_size=rows[1] - rows[0],
                                          worker_count=worker_count)
         preds, targets = [], []
         for batch in loader:
-            n = len(batch["targets"])
-            padded = {k: tcinput.pad_rows(np.asarray(v), batch_size) for k, v in batch.items()}
-            preds.append(np.asarray(self.predict(state, self.shard(padded)))[:n])
-            targets.append(np.asarray(batch["targets"]))
-        return np.concatenate(preds), np.concatenate(targets)
+            batch = self.shard(batch)
+            preds.append(distributed.gather(self.predict(state, batch)))
+            targets.append(distributed.gather(batch["targets"]))
+        return np.concatenate(preds)[:len(source)], np.concatenate(targets)[:len(source)]
 
 
 @functools.cache
@@ -201,7 +216,8 @@ def trainer_for(task: Task, mesh: Mesh) -> Trainer:
 
 
 def make_mesh() -> Mesh:
-    """All devices on one ``data`` axis: batches split across them, parameters replicated."""
+    """All devices of all processes on one ``data`` axis, process by process (so each process
+    holds one block of a batch's rows): batches split across them, parameters replicated."""
     return Mesh(np.array(jax.devices()), ("data",))
 
 
@@ -214,10 +230,12 @@ def init_compiler_options(fast_init_compile: bool) -> dict[str, Any]:
 def _check_finite(name: str, step: int, values: Mapping[str, float],
                   batch: Mapping[str, np.ndarray], directory: Path) -> None:
     """Raises FloatingPointError naming the step when the loss is not finite; the step's batch
-    (as loaded, before augmentation) is kept beside the metrics for inspection."""
+    (as loaded, before augmentation) is kept beside the metrics for inspection (with several
+    processes, each keeps its rows: ``….process<p>.npz``)."""
     if math.isfinite(values["loss"]):
         return
-    path = directory / f"nonfinite_batch_step{step}.npz"
+    part = f".process{jax.process_index()}" if jax.process_count() > 1 else ""
+    path = directory / f"nonfinite_batch_step{step}{part}.npz"
     files.write_npz(path, **batch)
     raise FloatingPointError(
         f"{name}: loss is {values['loss']} at step {step}; stopping. Its batch is in {path}; "
@@ -282,7 +300,7 @@ def fit(
     for field in ("batch_size", "eval_batch_size"):
         if cfg[field] % ndev:
             raise ValueError(f"{task.name}: {field}={cfg[field]} is not a multiple of the "
-                             f"{ndev} devices")
+                             f"{ndev} devices (of all processes: it is the global batch)")
     checkpoints = StageCheckpoints(directory / "checkpoints")
     try:
         latest = checkpoints.latest_step()
@@ -307,7 +325,7 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
     iterator = tcinput.training_batches(
         data.train, data.operations, batch_size=cfg.batch_size,
         seed=int(jax.random.randint(data_key, (), 0, 2**31 - 1)), start=step,
-        worker_count=data.worker_count)
+        worker_count=data.worker_count, rows=trainer.local_rows(cfg.batch_size))
 
     def validate(state: TrainState) -> float:
         pred, target = trainer.predict_source(state, data.val, data.operations,
@@ -316,9 +334,10 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
         return metrics.mpjpe(pred, target)
 
     running = _Running()
-    log = MetricWriter(directory, step)
+    primary = distributed.is_primary()  # the one process that writes metrics and prints
+    log = MetricWriter(directory, step, enabled=primary)
     bar = tqdm(total=cfg.num_steps, initial=step, desc=task.name, dynamic_ncols=True,
-               **progress.bar_options(terminal_interval_s=1.0))
+               disable=not primary, **progress.bar_options(terminal_interval_s=1.0))
 
     def consume(step: int, step_metrics: Mapping[str, jax.Array],
                 batch: Mapping[str, np.ndarray]) -> None:
@@ -348,7 +367,8 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
                 val = validate(state)
                 log.write(step, {"val_mpjpe_mm": val})
                 checkpoints.save(step, state, val)
-                bar.write(f"{task.name} step {step}: validation MPJPE {val:.1f} mm")
+                if primary:
+                    bar.write(f"{task.name} step {step}: validation MPJPE {val:.1f} mm")
             bar.update(1)
     logger.info("%s: trained to step %d; checkpoints in %s, metrics in %s%s", task.name, step,
                 checkpoints.directory, log.path,
