@@ -37,6 +37,9 @@ from other data leaves nothing behind.
 
 Validation rows pick every run's best checkpoint and are never trained on.
 
+Many JAX processes (tcjax.distributed): every process walks the same runs; process 0 alone
+writes the files above, and the others wait for what they then read.
+
 Randomness: the config's seed is split once into init, data and loop keys; each run folds in its
 stage's position in STAGES, and a fold run then its fold's number plus one (see tcjax.trainer
 for the steps).
@@ -58,7 +61,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from tcjax import files, folds, imu, models, protocol
+from tcjax import distributed, files, folds, imu, models, protocol
 from tcjax import input as tcinput
 from tcjax import workdir as tcworkdir
 from tcjax.models.conv3d import CONV_IMPLS
@@ -137,7 +140,8 @@ def _expect(ok: bool, key: str, expected: str, value: Any) -> None:
 def check_config(config: ml_collections.ConfigDict) -> None:
     """Raises ValueError naming the first config key whose value cannot make sense: sizes and
     counts (batch sizes, steps, intervals, look-back, volume size, cache batch) that are not
-    positive integers, an unknown optimiser, a learning rate that is not positive, RMSprop's
+    positive integers, batch sizes that the devices of all processes cannot split evenly, an
+    unknown optimiser, a learning rate that is not positive, RMSprop's
     decay outside [0, 1) or epsilon below 0, a negative ``pvh.shift_m``, an unknown
     ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or ``data.fold_steps``,
     ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
@@ -149,6 +153,10 @@ def check_config(config: ml_collections.ConfigDict) -> None:
         for key in _COUNTS:
             _expect(_is_int(train[key]) and train[key] > 0, f"{section}.train.{key}",
                     "a positive integer", train[key])
+        for key in ("batch_size", "eval_batch_size"):  # global batches, split over all devices
+            _expect(train[key] % jax.device_count() == 0, f"{section}.train.{key}",
+                    f"a multiple of the {jax.device_count()} devices of the "
+                    f"{jax.process_count()} processes", train[key])
         _expect(train.optimizer in OPTIMIZERS, f"{section}.train.optimizer",
                 f"one of {OPTIMIZERS}", train.optimizer)
         rate, decay, eps = train.learning_rate, train.rmsprop_decay, train.rmsprop_eps
@@ -253,9 +261,14 @@ class _Pipeline:
         self.splits = tuple(sources)
         self.sources = dict(sources)
         self.frames = {s: tcinput.FrameArrays(workdir / "cache" / s) for s in self.splits}
-        for split in self.splits:
-            tcinput.cache_frames(self.sources[split], self.frames[split],
-                                 batch_size=config.data.cache_batch_size, worker_count=self.workers)
+
+        def cache_splits() -> None:
+            for split in self.splits:
+                tcinput.cache_frames(self.sources[split], self.frames[split],
+                                     batch_size=config.data.cache_batch_size,
+                                     worker_count=self.workers)
+
+        distributed.on_primary("cache_frames", cache_splits)
         train = self.frames[self.train_split]
         data = config.data
         self.held_out = folds.validation_mask(train.index(), train["num_frames"][:],
@@ -332,10 +345,14 @@ class _Pipeline:
         placement, spine = self.config.imu.placement, self.config.imu.spine
         at_centre = "joint_mean" if placement == "vision" else placement
         key = f"imu_at_{at_centre}" + ("" if spine == "fixed" else f"_spine_{spine}")
-        for split in self.splits:
-            if not self.frames[split].has(key):
-                self.frames[split].put(key, imu.imu_estimates(self.frames[split],
-                                                              placement=at_centre, spine=spine))
+
+        def solve() -> None:
+            for split in self.splits:
+                if not self.frames[split].has(key):
+                    self.frames[split].put(key, imu.imu_estimates(
+                        self.frames[split], placement=at_centre, spine=spine))
+
+        distributed.on_primary("imu_estimates", solve)
         streams = {s: self.frames[s][key] for s in self.splits}
         if placement != "vision":
             return streams
@@ -347,7 +364,8 @@ class _Pipeline:
         to ``<workdir>/mean_pose.npy``, placed at each frame's centre on every split."""
         train = self.frames[self.train_split]
         mean = training_mean_pose(train["joints"][:], train["centre"][:], self.train_rows)
-        files.write_npy(self.workdir / MEAN_POSE_FILE, mean.astype(np.float32))
+        distributed.on_primary("mean_pose", lambda: files.write_npy(
+            self.workdir / MEAN_POSE_FILE, mean.astype(np.float32)))
         return {s: place_mean_pose(mean, self.frames[s]["centre"][:]) for s in self.splits}
 
     def _records(self, stage: Stage, split: str, arrays: Sequence[tcinput.NpyArray],
@@ -375,7 +393,8 @@ class _Pipeline:
             raise FileNotFoundError(f"{run.name}: no checkpoint in {directory}; run that "
                                     "stage first (--stages)")
         paths = {s: _estimates_path(directory, s, step) for s in rows}
-        missing = [s for s, p in paths.items() if not p.exists()]
+        exists = distributed.primary_says([p.exists() for p in paths.values()])
+        missing = [s for s, there in zip(paths, exists, strict=True) if not there]
         if missing:
             trainer, state, _ = load_state(self.tasks[stage.name], directory, self.mesh)
             batch_size = self.config[stage.section].train.eval_batch_size
@@ -388,10 +407,14 @@ class _Pipeline:
                 world = np.full((len(centre), *pred.shape[1:]), np.nan, np.float32)
                 chosen = slice(None) if rows[split] is None else rows[split]
                 world[chosen] = pred + centre[chosen, None, :]
-                files.write_npy(paths[split], world)
-                for stale in paths[split].parent.glob(f"{split}.step*.npy"):
-                    if stale != paths[split]:
-                        stale.unlink()
+
+                def write(split=split, world=world) -> None:
+                    files.write_npy(paths[split], world)
+                    for stale in paths[split].parent.glob(f"{split}.step*.npy"):
+                        if stale != paths[split]:
+                            stale.unlink()
+
+                distributed.on_primary(f"{run.name} estimates", write)
         return {s: tcinput.NpyArray(p) for s, p in paths.items()}
 
     def train_config(self, run: Run) -> ml_collections.ConfigDict:
@@ -443,7 +466,10 @@ class _Pipeline:
             # The views the vision stream saw on this split (a camera protocol tests on others).
             arrays["cameras"] = np.asarray(protocol.camera_numbers(self.sources[split][0]),
                                            np.int32)
-            written.append(files.write_npz(self.workdir / "predictions" / f"{split}.npz", **arrays))
+            path = self.workdir / "predictions" / f"{split}.npz"
+            distributed.on_primary("predictions",
+                                   lambda path=path, arrays=arrays: files.write_npz(path, **arrays))
+            written.append(path)
         return written
 
 
@@ -453,11 +479,12 @@ def _start_pipeline(config: ml_collections.ConfigDict, workdir: Path,
     only the data can refuse (a validation take the training split lacks, too few takes for
     the folds) raises ValueError; a workdir that had no fingerprint is then left as it was."""
     fresh = not (workdir / tcworkdir.FILENAME).exists()
-    tcworkdir.check_and_record(workdir, tcworkdir.fingerprint(config, sources))
+    fingerprint = tcworkdir.fingerprint(config, sources)
+    distributed.on_primary("fingerprint", lambda: tcworkdir.check_and_record(workdir, fingerprint))
     try:
         return _Pipeline(config, workdir, sources)
     except ValueError:
-        if fresh:
+        if fresh and distributed.is_primary():
             shutil.rmtree(workdir / "cache", ignore_errors=True)
             (workdir / tcworkdir.FILENAME).unlink(missing_ok=True)
             if not any(workdir.iterdir()):
@@ -498,6 +525,7 @@ def train_and_evaluate(
                          pipe.mesh)
             summary["stages"][run.name] = result
             summary["val_mpjpe_mm"] = result["val_mpjpe_mm"]
-            files.write_text(summary_path, json.dumps(summary, indent=2))
+            distributed.on_primary("summary", lambda: files.write_text(
+                summary_path, json.dumps(summary, indent=2)))
     pipe.write_predictions()
     return summary
