@@ -387,14 +387,16 @@ def test_batch_size_must_split_over_devices(tmp_path):
 
 def fusion_data(workdir: Path) -> trainer.Data:
     """Windows of two noisy copies of a fake capture's joints, as the fusion layer reads them:
-    16 training rows, the rest for validation (files under ``workdir``)."""
+    16 training rows, the rest for validation (files under ``workdir``, written when missing:
+    a second call, or another process after the first, only reads them)."""
     frames = tcinput.FrameArrays(workdir / "cache")
     tcinput.cache_frames(FakeCapture(subjects=(1,), num_frames=12), frames)
     rng = np.random.default_rng(0)
     streams = []
     for name in ("a", "b"):
         noise = rng.normal(scale=0.05, size=frames["joints"].shape).astype(np.float32)
-        files.write_npy(workdir / f"{name}.npy", frames["joints"][:] + noise)
+        if not (workdir / f"{name}.npy").exists():
+            files.write_npy(workdir / f"{name}.npy", frames["joints"][:] + noise)
         streams.append(tcinput.NpyArray(workdir / f"{name}.npy"))
     rows = np.arange(len(frames))[:, None]
     return trainer.Data(tcinput.WindowSource(frames, streams, rows[:16]),
