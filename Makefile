@@ -7,7 +7,8 @@ RUN_STAMP := $(VENV)/.installed-run
 STAMP  := $(VENV)/.installed-dev
 TORCH_VENV ?= .venv-torch
 
-.PHONY: install test lint bench synth dataset train sweep eval demo cameras benchmark view
+.PHONY: install test test-heavy lint bench synth dataset train train-multiprocess sweep eval demo \
+	cameras benchmark view
 
 # The pipeline's places. DATA is a TotalCapture root: a real download
 # (`make dataset DATA=/path/to/TotalCapture`, remembered in DATA_MEMO, so that the `make train`
@@ -36,7 +37,7 @@ install: $(STAMP)
 # JAX's persistent compilation cache for the pipeline's steps: a rerun after a change (a new
 # config, another dataset) skips the compilations it has seen.
 JAX_CACHE ?= $(CURDIR)/.cache/jax
-synth dataset train sweep eval demo cameras view: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
+synth dataset train train-multiprocess sweep eval demo cameras view: export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
 # dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the
@@ -53,6 +54,11 @@ $(STAMP): $(RUN_STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 --dist loadfile
+
+# The tests marked heavy (minutes; `make test` leaves them out): the whole pipeline on two JAX
+# processes against two devices, and resumed after kill -9 of the coordinator's process.
+test-heavy: $(STAMP)
+	$(PY) -m pytest -m heavy
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check tcjax tests benchmarks experiments data_pipelines
@@ -107,6 +113,14 @@ $(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG))) experiments
 	$(PY) -m tcjax.main --config=$(CONFIG) --workdir=$(WORKDIR) \
 		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
 	touch $@
+
+# The same training on NPROC local JAX processes, one CPU device each, coordinator on localhost
+# (tcjax.launch; README, "Training on many JAX processes"): the same parameters and metrics as
+# one process with NPROC devices. No stamp: rerunning resumes, as `make train` does.
+NPROC ?= 2
+train-multiprocess: $(DATASET_STAMP)
+	$(PY) -m tcjax.launch --nproc=$(NPROC) -- --config=$(CONFIG) --workdir=$(WORKDIR) \
+		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
 
 sweep: $(DATASET_STAMP)
 	$(PY) -m tcjax.sweep --config=$(CONFIG) --workdir=$(WORKDIR)_sweep -- \
