@@ -92,8 +92,7 @@ def initialize(mode: str = "auto", coordinator_address: str | None = None,
     """Starts multi-controller JAX when :func:`wanted` says so; returns whether it did.
 
     Call it before anything touches a JAX device. The flags left None are JAX's to detect
-    (SLURM, Cloud TPU, Open MPI). Raises ValueError when the processes that joined are not
-    ``num_processes``.
+    (SLURM, Cloud TPU, Open MPI); JAX waits up to 5 minutes for all processes to join.
     """
     if not wanted(mode, coordinator_address, num_processes, process_id):
         return False
@@ -101,9 +100,6 @@ def initialize(mode: str = "auto", coordinator_address: str | None = None,
         raise ValueError(f"--heartbeat_timeout_s: expected >= 1 second, got {heartbeat_timeout_s}")
     jax.distributed.initialize(coordinator_address, num_processes, process_id,
                                heartbeat_timeout_seconds=heartbeat_timeout_s)
-    if num_processes is not None and jax.process_count() != num_processes:
-        raise ValueError(f"--num_processes={num_processes}, but {jax.process_count()} processes "
-                         "joined")
     logger.info("process %d of %d: %d local of %d devices", jax.process_index(),
                 jax.process_count(), jax.local_device_count(), jax.device_count())
     return True
