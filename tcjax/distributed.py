@@ -13,7 +13,8 @@ changes is around it:
 * **Writing.** Files (caches, estimates, predictions, ``summary.json``, ``fingerprint.json``,
   metrics) are written by process 0 alone (:func:`on_primary`), and the others wait for them;
   orbax's checkpoint manager is called by every process with the same arguments and
-  coordinates itself (process 0 writes the metadata, each process its arrays).
+  coordinates itself (process 0 writes the metadata; each array's shards are written by a
+  process that holds them, a replicated array once).
 * **Gathering.** Predictions sharded over the mesh are gathered into every process
   (:func:`gather`) before they are scored or written.
 
@@ -43,8 +44,11 @@ DEFAULT_HEARTBEAT_TIMEOUT_S = 100
 
 
 def _slurm_tasks(environ: Mapping[str, str]) -> int:
-    """The number of tasks of the SLURM step this process belongs to (1 outside SLURM)."""
-    return int(environ.get("SLURM_STEP_NUM_TASKS", environ.get("SLURM_NTASKS", "1")))
+    """The number of tasks of the ``srun`` step this process is one of (1 outside one).
+
+    Not ``SLURM_NTASKS``: a batch script run without ``srun`` has the allocation's count there
+    but is one process, which would wait for the others for ever."""
+    return int(environ.get("SLURM_STEP_NUM_TASKS", "1"))
 
 
 def wanted(mode: str, coordinator_address: str | None, num_processes: int | None,

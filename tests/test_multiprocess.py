@@ -283,7 +283,8 @@ def test_the_launcher_says_when_to_start():
     assert distributed.wanted("auto", None, None, None,
                               environ={"JAX_COORDINATOR_ADDRESS": "h:1"})
     assert distributed.wanted("auto", None, None, None, environ={"SLURM_STEP_NUM_TASKS": "4"})
-    assert not distributed.wanted("auto", None, None, None, environ={"SLURM_NTASKS": "1"})
+    # A batch script outside srun: the allocation's 4 tasks, but this is one process.
+    assert not distributed.wanted("auto", None, None, None, environ={"SLURM_NTASKS": "4"})
     assert distributed.wanted("on", None, None, None, environ={})
     assert not distributed.wanted("off", None, None, None,
                                   environ={"JAX_COORDINATOR_ADDRESS": "h:1"})
