@@ -3,12 +3,17 @@
     python -m data_pipelines.total_capture --manual_dir ROOT --data_dir DIR
         [--config pvh[,pvh_cams1357,...]|all] [--workers N] [--overwrite]
         [--file_format array_record|tfrecord]
+        [--beam_pipeline_options runner=DirectRunner,direct_num_workers=2,...]
 
 ``--config`` takes one builder config, several separated by commas, or ``all``: ``pvh`` (every
 camera of the capture), ``pvh_cams1357`` / ``pvh_cams2468`` (camera subsets), ``mattes``.
 
-``tfds build`` does the same in principle, but tensorflow-datasets 4.9.10's CLI imports apache_beam
-at start-up, which this project does not install. array_record (the default here) is what
+``--beam_pipeline_options`` builds the sequences on Apache Beam (the beam extra) instead of the
+process pool, as ``tfds build``'s flag of the same name: comma-separated Beam flags without their
+``--`` (``runner=DirectRunner,direct_num_workers=2,direct_running_mode=multi_processing``, or a
+Dataflow, Spark or Flink runner's; README, "Running at scale"); ``--workers`` is then unused.
+``tfds build data_pipelines/total_capture`` works too once apache_beam is installed (tensorflow-
+datasets 4.9.10's CLI imports it at start-up). array_record (the default here) is what
 ``tfds.data_source`` reads without TensorFlow.
 
 ``--overwrite`` rebuilds a finished version beside it and swaps the new one in only once it is
@@ -44,7 +49,31 @@ _OVERWRITE = flags.DEFINE_bool(
 _FILE_FORMAT = flags.DEFINE_enum(
     "file_format", "array_record", ["array_record", "tfrecord"], "tfds file format."
 )
+_BEAM_OPTIONS = flags.DEFINE_string(
+    "beam_pipeline_options",
+    None,
+    "Build on Apache Beam with these comma-separated pipeline options (no leading --), e.g. "
+    "runner=DirectRunner,direct_num_workers=2,direct_running_mode=multi_processing.",
+)
 flags.mark_flags_as_required(["manual_dir", "data_dir"])
+
+
+def beam_options(value: str | None):
+    """``--beam_pipeline_options``'s value as Beam ``PipelineOptions`` (None for None), parsed
+    as ``tfds build`` parses its flag of that name; UsageError naming the flag when apache_beam
+    is not installed or the value is empty."""
+    if value is None:
+        return None
+    if not value.strip():
+        raise app.UsageError("--beam_pipeline_options: empty; leave the flag out to use the pool")
+    try:
+        from apache_beam.options.pipeline_options import PipelineOptions
+    except ImportError as e:
+        raise app.UsageError(
+            "--beam_pipeline_options: apache_beam is not installed; install the beam extra "
+            f"(pip install -c constraints.txt -e '.[beam]') ({e})"
+        ) from e
+    return PipelineOptions(flags=[f"--{opt}" for opt in value.split(",")])
 
 
 def main(argv: list[str]) -> int:
@@ -64,6 +93,7 @@ def main(argv: list[str]) -> int:
         if _OVERWRITE.value
         else tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS
     )
+    pipeline_options = beam_options(_BEAM_OPTIONS.value)
     chosen = _CONFIG_NAMES if _CONFIG.value == ["all"] else _CONFIG.value
     unknown = [c for c in chosen if c not in _CONFIG_NAMES]
     if unknown or not chosen:
@@ -85,9 +115,13 @@ def main(argv: list[str]) -> int:
                     manual_dir=_MANUAL_DIR.value,
                     download_mode=mode,
                     compute_stats=tfds.download.ComputeStatsMode.SKIP,
+                    beam_options=pipeline_options,
                 )
             )
-        except (validate.InvalidCaptureError, tc.FormatError, publish.BuildLockedError) as e:
+        except (
+            validate.InvalidCaptureError, tc.FormatError, publish.BuildLockedError,
+            publish.NotLocalPathError,
+        ) as e:  # fmt: skip
             # Bad input or a busy directory: the message says what to fix; a traceback would not.
             print(f"total_capture/{config}: not built: {e}", file=sys.stderr)
             return 1

@@ -9,8 +9,9 @@ leaves a marker file naming it until its build returns. A parent killed outright
 workers with it (a watchdog thread in each). Before a split is built, the scratch filesystem's
 free space is checked against the split's scratch files and stored examples.
 
-What a worker runs (``_init_worker``, ``_build_reporting``) is a module-level function here, so
-that the spawned processes find it by importing ``data_pipelines.total_capture.pool``.
+What a worker runs (``_init_worker``, ``build_reporting``) is a module-level function here, so
+that the spawned processes find it by importing ``data_pipelines.total_capture.pool``; the Beam
+path (``beam_build``) runs ``build_reporting`` in its workers too.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def _report_to_parent(n: int) -> None:
     _PROGRESS.put((_FRAMES, n))
 
 
-def _build_reporting(
+def build_reporting(
     build: Callable[..., BuiltSequence],
     entry: tc.SequenceEntry,
     calibration: Path,
@@ -258,7 +259,7 @@ class SequenceStore:
             workers = min(self.num_workers, len(todo))
             if workers <= 1:
                 for entry in todo:
-                    yield _build_reporting(
+                    yield build_reporting(
                         self.build, entry, self.calibration, self._skeleton(entry), self.options,
                         self._out_dir(entry), bar.update,
                     )  # fmt: skip
@@ -285,7 +286,7 @@ class SequenceStore:
                     entry = waiting.pop(0)
                     pending.add(
                         pool.submit(
-                            _build_reporting,
+                            build_reporting,
                             self.build,
                             entry,
                             self.calibration,

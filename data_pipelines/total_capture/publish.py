@@ -38,6 +38,29 @@ _RENAME_EXCHANGE = 2
 _NO_EXCHANGE = (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EXDEV)
 
 
+class NotLocalPathError(ValueError):
+    """A data_dir or manual_dir given as a URL (``gs://…``), where the builder needs a path."""
+
+
+def require_local(path: str | os.PathLike, argument: str) -> None:
+    """NotLocalPathError naming ``argument`` when ``path`` is a URL (``gs://…``, ``s3://…``):
+    the lock, the swap and the scratch space need a POSIX directory, and OpenCV reads local
+    videos only. A bucket can be given as a FUSE mount at the same path everywhere."""
+    text = os.fspath(path)
+    if "://" in text:
+        raise NotLocalPathError(
+            f"{argument}: {text} is a URL; this builder needs a POSIX path there (its build lock "
+            "and swap into place, the workers' video reads). Mount the bucket (Cloud Storage "
+            "FUSE, an NFS share) at the same path on the launcher and every worker and give "
+            "that path; see the README, 'Building the dataset on Apache Beam'"
+        )
+
+
+def remove_tree(path: Path) -> None:
+    """Removes the directory ``path`` and everything in it, if it exists."""
+    shutil.rmtree(path, ignore_errors=True)
+
+
 class BuildLockedError(RuntimeError):
     """Another build of the same config holds the config directory's lock."""
 

@@ -19,12 +19,19 @@ first frame set is processed (``validate``), so bad input fails in seconds namin
 rebuild of a finished version (``GenerateMode.REUSE_CACHE_IF_EXISTS``, ``--overwrite``) is built
 beside it and swapped in only once finished (``publish``): a rebuild that fails or is killed
 leaves the finished dataset as it was, and the next build removes what it left.
+
+The sequences are built by the process pool (``pool``), or by Apache Beam when the build is given
+a Beam runner or pipeline options (``DownloadConfig.beam_runner`` / ``beam_options``; ``tfds
+build --beam_pipeline_options=...``): then ``_generate_examples`` returns a ``beam.PTransform``
+(``beam_build``) and tfds runs the pipeline. Both paths build each sequence with the same
+function, so they give the same examples and the same metadata.
 """
 
 from __future__ import annotations
 
 import collections
 import dataclasses
+from typing import Any
 
 import tensorflow_datasets as tfds
 from etils import epath
@@ -140,6 +147,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
     def __init__(self, *, num_workers: int | None = None, **kwargs):
         self._num_workers = pool.default_num_workers() if num_workers is None else num_workers
         self._store: pool.SequenceStore | None = None
+        self._use_beam = False  # set per build by _download_and_prepare
+        self._beam_build: Any = None  # beam_build.SequenceBuild, on the Beam path
         super().__init__(**kwargs)
 
     @property
@@ -181,14 +190,20 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         subject_skeletons = skeletons.subject_skeletons(
             index, {e.subject for entries in members.values() for e in entries}
         )
-        self._store = pool.SequenceStore(
-            index.calibration,
-            subject_skeletons,
-            self.options,
-            epath.Path(self.data_dir) / "scratch",
-            uses,
-            num_workers=self._num_workers,
-        )
+        if self._use_beam:
+            self._beam_build = _sequence_build(
+                index.calibration, subject_skeletons, self.options, members,
+                epath.Path(self.data_dir) / "reports",
+            )  # fmt: skip
+        else:
+            self._store = pool.SequenceStore(
+                index.calibration,
+                subject_skeletons,
+                self.options,
+                epath.Path(self.data_dir) / "scratch",
+                uses,
+                num_workers=self._num_workers,
+            )
         self._skipped = skipped
         numbers = self.options.camera_numbers(index.num_cameras)  # read_rig checked it
         self.info.metadata.update(
@@ -197,16 +212,41 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         return {split: self._generate_examples(split, members[split]) for split in members}
 
     def _generate_examples(self, split: str, entries: list[tc.SequenceEntry]):
-        """Yields (key, example) for every frame of every sequence of ``split``."""
+        """(key, example) for every frame of every sequence of ``split``: a generator on the
+        pool path, a ``beam.PTransform`` of them on the Beam path (``beam_build``)."""
+        if self._beam_build is not None:
+            from data_pipelines.total_capture import beam_build
+
+            return beam_build.SplitExamples(
+                self._beam_build, [protocol.sequence_label(e) for e in entries]
+            )
+        return self._pool_examples(split, entries)
+
+    def _pool_examples(self, split: str, entries: list[tc.SequenceEntry]):
+        """Yields (key, example) for every frame of every sequence of ``split``, built by the
+        pool; the metadata gets the reports of the sequences built so far."""
         assert self._store is not None, "_split_generators creates the store"
         for built in self._store.iter_built(entries, desc=split):
             yield from sequence.frame_examples(built)
         self.info.metadata.update(metadata.build_summary(self._store.reports, self._skipped))
 
+    def _process_pipeline_result(self, pipeline_result) -> None:
+        """After the Beam pipeline ran: the metadata gets every sequence's report, as the
+        workers wrote them (``beam_build.read_reports``), as the pool path's does."""
+        from data_pipelines.total_capture import beam_build
+
+        del pipeline_result
+        build = self._beam_build
+        reports = beam_build.read_reports(build.reports_dir, build.labels)
+        self.info.metadata.update(metadata.build_summary(reports, self._skipped))
+
     def download_and_prepare(self, *, download_config=None, **kwargs):
         """As tfds's, under the config directory's lock, after clearing what killed builds left;
         a rebuild of a finished version is built beside it and swapped in when finished."""
         download_config = download_config or tfds.download.DownloadConfig()
+        publish.require_local(self.data_dir, "data_dir")
+        if download_config.manual_dir is not None:
+            publish.require_local(download_config.manual_dir, "manual_dir")
         final = epath.Path(self.data_dir)
         with publish.build_lock(final.parent):
             publish.clear_leftovers(final)
@@ -225,10 +265,43 @@ class Builder(tfds.core.GeneratorBasedBuilder):
             self.info.update_data_dir(self.data_dir)
 
     def _download_and_prepare(self, dl_manager, download_config):
-        # Whatever happens, the scratch space goes before tfds renames its directory into place.
+        self._use_beam = beam_requested(download_config)
+        # Whatever happens, the scratch space and the Beam workers' reports go before tfds
+        # renames its directory into place.
         try:
             super()._download_and_prepare(dl_manager, download_config)
         finally:
             if self._store is not None:
                 self._store.close()
                 self._store = None
+            if self._beam_build is not None:
+                publish.remove_tree(self._beam_build.reports_dir)
+                self._beam_build = None
+
+
+def beam_requested(download_config: tfds.download.DownloadConfig) -> bool:
+    """Whether the build runs on Apache Beam: it was given a Beam runner or pipeline options."""
+    return download_config.beam_runner is not None or download_config.beam_options is not None
+
+
+def _sequence_build(
+    calibration, subject_skeletons, options: BuildOptions, members, reports_dir
+) -> Any:
+    """The Beam path's ``beam_build.SequenceBuild``: one job per distinct sequence of the splits
+    ``members`` (split → entries), in the order the splits list them."""
+    try:
+        from data_pipelines.total_capture import beam_build
+    except ImportError as e:
+        raise ImportError(
+            "the build was given Beam pipeline options or a runner, but apache_beam does not "
+            "import; install the beam extra (pip install -c constraints.txt -e '.[beam]') or "
+            f"build without them ({e})"
+        ) from e
+    jobs = {}
+    for entries in members.values():
+        for e in entries:
+            jobs.setdefault(
+                protocol.sequence_label(e),
+                beam_build.SequenceJob(e, calibration, subject_skeletons[e.subject], options),
+            )
+    return beam_build.SequenceBuild(jobs.values(), reports_dir)
