@@ -29,7 +29,7 @@ beam = pytest.importorskip("apache_beam", reason="the Beam path needs the beam e
 import tensorflow_datasets as tfds  # noqa: E402
 from apache_beam.options.pipeline_options import PipelineOptions  # noqa: E402
 
-from data_pipelines.total_capture import beam_build, sequence  # noqa: E402
+from data_pipelines.total_capture import beam_build, pool, sequence  # noqa: E402
 from data_pipelines.total_capture.total_capture_dataset_builder import Builder  # noqa: E402
 from tcjax import files  # noqa: E402
 from tests.conftest import DUMMY  # noqa: E402
@@ -117,7 +117,7 @@ def test_a_sequence_that_fails_on_beam_is_named_and_leaves_no_dataset(tmp_path, 
         return real(entry, *args, **kwargs)
 
     monkeypatch.setattr(sequence, "build_sequence", failing)
-    with pytest.raises(Exception, match=r"s1/walking2: OSError: .*No space left on device"):
+    with pytest.raises(pool.SequenceBuildError, match=r"s1/walking2: OSError: .*No space left"):
         _prepare(tmp_path / "tfds", "mattes", IN_PROCESS)
     config_dir = _version_dir(tmp_path / "tfds", "mattes").parent
     assert not _version_dir(tmp_path / "tfds", "mattes").exists()
@@ -193,6 +193,7 @@ def test_reports_missing_after_the_pipeline_are_named(tmp_path):
 def test_both_command_lines_build_on_beam_what_the_pool_builds(tmp_path):
     """The pvh config through ``python -m data_pipelines.total_capture --beam_pipeline_options``
     and through ``tfds build``, each equal to the pool's build with two workers."""
+    pytest.importorskip("mlcroissant", reason="tfds build imports it: the beam extra")
     _prepare(tmp_path / "pool", "pvh", None, num_workers=2)
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     commands = {

@@ -281,3 +281,17 @@ def test_unreadable_or_missing_files_are_named_once(copies):
     with pytest.raises(tc.FormatError, match=r"calibration\.cal:1: header says 8 cameras, but 1 "
                        r"video\(s\) of them are missing: .*TC_S1_rom1_cam3\.mp4 \(camera 3\)"):
         _validate(capture)
+
+
+def test_a_bucket_url_is_refused_naming_the_argument(tmp_path):
+    """OpenCV, the build lock and the swap need POSIX paths; a gs:// manual_dir or data_dir is
+    refused before anything is read or created (docs/failures.md)."""
+    with pytest.raises(publish.NotLocalPathError, match=r"^data_dir: gs://bucket/tfds is a URL"):
+        publish.require_local("gs://bucket/tfds", "data_dir")
+    publish.require_local(tmp_path, "data_dir")  # a path passes
+    builder = Builder(data_dir=str(tmp_path / "tfds"), config="mattes", num_workers=1)
+    with pytest.raises(publish.NotLocalPathError, match=r"^manual_dir: gs://bucket/TotalCapture"):
+        builder.download_and_prepare(
+            download_config=tfds.download.DownloadConfig(manual_dir="gs://bucket/TotalCapture")
+        )
+    assert not (tmp_path / "tfds").exists()
