@@ -68,6 +68,7 @@ bench: $(STAMP) $(TORCH_VENV)/.installed-stamp
 	$(PY) -m benchmarks.pvh_bench
 	$(PY) -m benchmarks.convnet_bench
 	$(PY) -m benchmarks.dataset_bench
+	$(PY) -m benchmarks.dataset_scaling
 	$(PY) -m benchmarks.dataset_1080p
 
 # --- the pipeline: capture → tfds dataset → training → evaluation ------------------------------
