@@ -164,7 +164,9 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         )
 
     def _split_generators(self, dl_manager: tfds.download.DownloadManager):
-        index = tc.index_capture(dl_manager.manual_dir)
+        # Beam workers may start in another directory (or on another machine): absolute paths.
+        root = dl_manager.manual_dir
+        index = tc.index_capture(epath.Path(root).resolve() if self._use_beam else root)
         if index.calibration is None:
             raise tc.FormatError(tc.calibration_path(index.root), None, "file not found")
         members, skipped = {}, {}
@@ -193,7 +195,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         if self._use_beam:
             self._beam_build = _sequence_build(
                 index.calibration, subject_skeletons, self.options, members,
-                epath.Path(self.data_dir) / "reports",
+                epath.Path(self.data_dir).resolve() / "reports",
             )  # fmt: skip
         else:
             self._store = pool.SequenceStore(
