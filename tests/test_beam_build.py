@@ -76,9 +76,11 @@ def _decoded(data_dir: Path, config: str) -> dict[str, list[tuple[str, dict[str,
     return out
 
 
-def _assert_same_builds(a: Path, b: Path, config: str) -> None:
+def _assert_same_builds(a: Path, b: Path, config: str, by_tfds_cli: bool = False) -> None:
     """The two builds' examples are equal decoded, in the same order, and their metadata files
-    (metadata, features, dataset_info: splits, shard lengths and sizes) byte for byte."""
+    (metadata, features, dataset_info: splits, shard lengths and sizes) byte for byte; but for
+    ``by_tfds_cli`` (``b`` built by ``tfds build <directory>``, which imports the builder as
+    ``total_capture.total_capture_dataset_builder``), dataset_info's ``moduleName``."""
     decoded_a, decoded_b = _decoded(a, config), _decoded(b, config)
     assert {s: len(rows) for s, rows in decoded_a.items()} == DUMMY_SPLITS
     for split in DUMMY_SPLITS:
@@ -90,7 +92,15 @@ def _assert_same_builds(a: Path, b: Path, config: str) -> None:
             assert features_a == features_b, f"{split} {key}"
     for name in ("metadata.json", "features.json", "dataset_info.json"):
         text_a = (_version_dir(a, config) / name).read_bytes()
-        assert text_a == (_version_dir(b, config) / name).read_bytes(), name
+        text_b = (_version_dir(b, config) / name).read_bytes()
+        if by_tfds_cli and name == "dataset_info.json":
+            info_a, info_b = json.loads(text_a), json.loads(text_b)
+            assert info_b.pop("moduleName") == "total_capture.total_capture_dataset_builder"
+            module = info_a.pop("moduleName")
+            assert module == "data_pipelines.total_capture.total_capture_dataset_builder"
+            assert info_a == info_b, name
+        else:
+            assert text_a == text_b, name
 
 
 def test_beam_and_pool_builds_give_the_same_examples_and_metadata(tmp_path):
@@ -202,6 +212,7 @@ def test_both_command_lines_build_on_beam_what_the_pool_builds(tmp_path):
                 f"--beam_pipeline_options={TWO_PROCESSES}"],
         "tfds": [str(Path(sys.executable).with_name("tfds")), "build",
                  str(REPO / "data_pipelines" / "total_capture"), "--config=pvh",
+                 "--file_format=array_record",
                  f"--manual_dir={DUMMY}", f"--data_dir={tmp_path / 'tfds'}",
                  f"--beam_pipeline_options={TWO_PROCESSES}"],
     }  # fmt: skip
@@ -209,4 +220,4 @@ def test_both_command_lines_build_on_beam_what_the_pool_builds(tmp_path):
         run = subprocess.run(command, capture_output=True, text=True, cwd=REPO, env=env,
                              timeout=600)  # fmt: skip
         assert run.returncode == 0, f"{name}: {run.stderr[-3000:]}"
-        _assert_same_builds(tmp_path / "pool", tmp_path / name, "pvh")
+        _assert_same_builds(tmp_path / "pool", tmp_path / name, "pvh", by_tfds_cli=name == "tfds")
