@@ -12,9 +12,10 @@ camera of the capture), ``pvh_cams1357`` / ``pvh_cams2468`` (camera subsets), ``
 process pool, as ``tfds build``'s flag of the same name: comma-separated Beam flags without their
 ``--`` (``runner=DirectRunner,direct_num_workers=2,direct_running_mode=multi_processing``, or a
 Dataflow, Spark or Flink runner's; README, "Running at scale"); ``--workers`` is then unused.
-``tfds build data_pipelines/total_capture`` works too once apache_beam is installed (tensorflow-
-datasets 4.9.10's CLI imports it at start-up). array_record (the default here) is what
-``tfds.data_source`` reads without TensorFlow.
+``tfds build data_pipelines/total_capture --file_format array_record`` works too with the beam
+extra installed (tensorflow-datasets 4.9.10's CLI imports apache_beam and mlcroissant at start-up,
+and writes tfrecord unless told). array_record (the default here) is what ``tfds.data_source``
+reads without TensorFlow.
 
 ``--overwrite`` rebuilds a finished version beside it and swaps the new one in only once it is
 finished, so a rebuild that fails or is killed keeps the old dataset. Bad input (every file is
