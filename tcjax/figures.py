@@ -493,7 +493,7 @@ def draw_detections_on_frames(
     inliers_CxJ: np.ndarray,
     path: files.PathLike,
     labels_C: Sequence[str] | None = None,
-    tile_width: int = 360,
+    tile_width: int = 480,
 ) -> Path:
     """One frame's 2-D detections on each of its C views, in a row of tiles (a PNG).
 
@@ -501,7 +501,8 @@ def draw_detections_on_frames(
     ``tcjax.cameras.project``); ``confidence_CxJ`` in [0, 1] (the disc's size);
     ``inliers_CxJ``: the views the triangulation kept per joint (``Triangulation.inliers``):
     kept detections are green circles, rejected ones red crosses, and a view with none kept is
-    labelled REJECTED. ``labels_C``: each tile's text (default ``cam 1``…).
+    labelled REJECTED. ``labels_C``: each tile's text (default ``cam 1``…). Each frame is
+    scaled to ``tile_width`` pixels wide, up or down.
     """
     images = np.asarray(images_CxHxWx3)
     if images.dtype != np.uint8 or images.ndim != 4 or images.shape[-1] != 3:
@@ -517,7 +518,8 @@ def draw_detections_on_frames(
     labels = [f"cam {c + 1}" for c in range(C)] if labels_C is None else list(labels_C)
     if len(labels) != C:
         raise ValueError(f"labels_C: expected {C} labels, got {len(labels)}")
-    scale = min(1.0, tile_width / images.shape[2])
+    # Small frames (the demo's 240 px) are enlarged too, so the detections stay legible.
+    scale = tile_width / images.shape[2]
     grid = np.concatenate([_detection_tile(images[c], uv[c], conf[c], inliers[c], scale,
                                            labels[c]) for c in range(C)], axis=1)
     ok, png = cv2.imencode(".png", grid)
@@ -540,7 +542,7 @@ def rejection_figure(reprojection_px: np.ndarray, weights: np.ndarray, a: float,
     half = -b / a
     x_max = max(4.0 * half, float(np.quantile(err[ok], 0.99)) if ok.any() else 0.0, 1.0)
     x = np.linspace(0.0, x_max, 200)
-    fig = _new_figure(5.0, 3.2)
+    fig = _new_figure(7.5, 4.0)
     ax = fig.add_subplot()
     ax.scatter(np.minimum(err[ok], x_max), w[ok], s=4, alpha=0.3, color="#1f77b4",
                label=f"detections ({int(ok.sum())}; confidence · E)")
@@ -549,7 +551,7 @@ def rejection_figure(reprojection_px: np.ndarray, weights: np.ndarray, a: float,
     ax.set_xlabel("re-projection error (px)")
     ax.set_ylabel("weight")
     ax.set_ylim(-0.02, 1.02)
-    _legend_above(fig, ax, title, 3)
+    _legend_above(fig, ax, title, 2)
     return fig, ax
 
 

@@ -14,7 +14,8 @@ def test_kept_detections_are_green_and_rejected_ones_red_where_they_were_detecte
     uv = np.array([[[30.0, 40.0], [90.0, 60.0]], [[20.0, 20.0], [60.0, 70.0]]])
     conf = np.ones((2, 2))
     inliers = np.array([[True, False], [False, False]])
-    path = figures.draw_detections_on_frames(images, uv, conf, inliers, tmp_path / "d.png")
+    path = figures.draw_detections_on_frames(images, uv, conf, inliers, tmp_path / "d.png",
+                                             tile_width=120)
     grid = cv2.imread(str(path))
     assert grid.shape == (100, 240, 3)
 
