@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,3 +120,42 @@ def test_the_papers_rows_have_one_value_per_column_and_its_tri_cpm_mean_is_its_c
     assert all(len(v) == len(table2.COLUMNS) for v in table2.PAPER.values())
     tri_cpm = table2.PAPER["Tri-CPM (paper)"]
     assert np.mean(tri_cpm[:-1]) == pytest.approx(tri_cpm[-1], abs=0.05)
+
+
+@pytest.fixture(scope="module")
+def h36m_built(tmp_path_factory):
+    """The human36m builder's pvh and crops configs of its dummy_data (S1 trains, S11 tests)."""
+    pytest.importorskip("cdflib", reason="the .[h36m] extra")
+    import tensorflow_datasets as tfds
+
+    from data_pipelines.human36m.human36m_dataset_builder import Builder
+
+    data_dir = tmp_path_factory.mktemp("tfds")
+    dummy = Path(__file__).resolve().parents[1] / "data_pipelines" / "human36m" / "dummy_data"
+    for config in ("pvh", "crops"):
+        Builder(data_dir=str(data_dir), config=config,
+                file_format="array_record").download_and_prepare(
+            download_config=tfds.download.DownloadConfig(
+                manual_dir=str(dummy), compute_stats=tfds.download.ComputeStatsMode.SKIP))
+    return data_dir
+
+
+def test_the_builders_examples_train_table2s_streams_tri_cpm_included(h36m_built, tmp_path):
+    """The contract between the human36m builder and the pipeline, on the builder's own output:
+    volumes and crops of one take matched by action and sub-action, the vision stages and
+    Tri-CPM trained without IMUs, and Table 2 written with the Tri-CPM rows."""
+    config = h36m.get_config("runlocal")
+    config.stages = ("pvh", "lstm", "tricpm")
+    config.data.update(data_dir=str(h36m_built), val_takes=("s1/Photo 2",))
+    workdir = tmp_path / "w"
+    summary = pipeline.train_and_evaluate(config, workdir)
+    assert {"pvh", "lstm_pvh", "cpm", "lstm_tricpm"} <= set(summary["stages"])
+    assert not {"lstm_imu", "fusion", "fusion_tricpm"} & set(summary["stages"])
+    cache = tcinput.FrameArrays(workdir / "cache" / "train")
+    assert set(cache["sequence"][:].tolist()) == {"Directions 1", "Directions 2", "Photo 1",
+                                                 "Photo 2"}
+    result = evaluate.evaluate(workdir, tmp_path / "out", resamples=20)
+    table = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert {"pvh", "pvh_tsp", "tri_cpm", "tri_cpm_tsp", "mean_pose"} == set(table)
+    assert table["tri_cpm"]["Directions"] is not None and table["tri_cpm"]["Sitting"] is None
+    assert "| Tri-CPM-TSP |" in result.text
