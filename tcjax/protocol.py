@@ -108,11 +108,20 @@ def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | No
     elif output == "mattes":
         spec["mattes"] = ((C, None, None), u8)
     else:
-        S = crop_px
-        spec |= {"crops": ((C, S, S, 3), u8), "crop_boxes": ((C, 3), f32),
-                 "joints_2d": ((C, J, 2), f32), "joints_2d_crop": ((C, J, 2), f32),
-                 "joints_visible": ((C, J), np.dtype(bool))}
+        spec |= crop_spec(C, J, crop_px)
     return spec
+
+
+def crop_spec(num_cameras: int | None, num_joints: int, crop_px: int | None) -> Spec:
+    """The keys a ``crops`` example adds (any dataset's: TotalCapture's, Human3.6M's): per view
+    ``crops`` (C×S×S×3 uint8 BGR), ``crop_boxes`` (C×3: x0, y0, side in full-image pixels),
+    ``joints_2d`` and ``joints_2d_crop`` (C×J×2 float32, full-image and crop pixels) and
+    ``joints_visible`` (C×J bool); None marks a size fixed per dataset."""
+    C, J, S = num_cameras, num_joints, crop_px
+    f32 = np.dtype(np.float32)
+    return {"crops": ((C, S, S, 3), np.dtype(np.uint8)), "crop_boxes": ((C, 3), f32),
+            "joints_2d": ((C, J, 2), f32), "joints_2d_crop": ((C, J, 2), f32),
+            "joints_visible": ((C, J), np.dtype(bool))}
 
 
 class _SequenceEntry(Protocol):

@@ -1,9 +1,9 @@
 """Human3.6M's contract: the 17 joints, the 15 actions, the cameras, the splits, the example.
 
 The leaf that the ``human36m`` builder (``data_pipelines/human36m``) and the training and scoring
-side share, as ``tcjax.protocol`` is for TotalCapture: NumPy only, no cdflib or h5py, so the
-training side imports it without the ``.[h36m]`` extra. docs/human36m.md describes the release,
-its pitfalls and the example.
+side share, as ``tcjax.protocol`` is for TotalCapture (whose crop keys it shares): no cdflib
+or h5py, so the training side imports it without the ``.[h36m]`` extra. docs/human36m.md
+describes the release, its pitfalls and the example.
 
 - ``H36M_17``: the standard 17 of the release's 32 joints (``JointSet``: names, parents, the
   indices into the 32), in the order of una-dinosauria/3d-pose-baseline ``data_utils.H36M_NAMES``
@@ -21,6 +21,8 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+
+from tcjax.protocol import crop_spec
 
 FPS = 50.0
 """Frame rate of the release's videos and poses (its D3_Positions are at the video rate)."""
@@ -137,13 +139,7 @@ def example_spec(config: str = "pvh", grid_size: int = 30, crop_px: int = 64) ->
     if config == "pvh":
         spec["volume"] = ((grid_size, grid_size, grid_size), u8)
     else:
-        spec |= {
-            "crops": ((C, crop_px, crop_px, 3), u8),
-            "crop_boxes": ((C, 3), f32),
-            "joints_2d": ((C, J, 2), f32),
-            "joints_2d_crop": ((C, J, 2), f32),
-            "joints_visible": ((C, J), np.dtype(bool)),
-        }
+        spec |= crop_spec(C, J, crop_px)
     return spec
 
 
