@@ -95,6 +95,7 @@ PICTURES: tuple[str, ...] = (
 # How close (metres) the capture's ground truth must be to the predictions' to trust the frames.
 _GT_MATCH_M = 1e-3
 _FRAMES_SHOWN = 3
+_TRICPM_FRAMES = 60
 _CAMERAS_SHOWN = 4
 
 
@@ -318,16 +319,25 @@ def tricpm_detections(workdir: Path, config: Any, crops: Source, rows: np.ndarra
                       ) -> tuple[np.ndarray, Any]:
     """The trained CPM's (``<workdir>/cpm``, best checkpoint) detections ``(F, C, J, 3)``
     (full-image u, v and confidence) of the crops examples ``rows``, and their triangulation
-    (tcjax.tricpm) with the config's ``cpm.a``, ``cpm.b``."""
+    (tcjax.tricpm) with the config's ``cpm.a``, ``cpm.b``: one frame at a time, so memory
+    holds one frame's crops whatever their size."""
     records = CropFrameSource(crops, rows)
-    batch = {k: np.stack([records[i][k] for i in range(len(records))]) for k in records[0]}
-    task = stages.cpm_task(config.cpm, batch["targets"].shape[1])
+    num_joints = records[0]["targets"].shape[0]
+    task = stages.cpm_task(config.cpm, num_joints)
     fitted, state, _ = trainer.load_state(task, workdir / "cpm", trainer.make_mesh())
     model = nnx.merge(fitted.eval_graph, state.params, state.rest)
-    found = jax.jit(lambda c, b: tricpm.detect(model, c, b))(batch["crops"], batch["boxes"])
-    result = tricpm.triangulate_frames(tricpm.cameras_of_batch(batch), found, config.cpm.a,
-                                       config.cpm.b)
-    return np.asarray(found), jax.tree.map(np.asarray, result)
+
+    @jax.jit
+    def one_frame(batch):
+        found = tricpm.detect(model, batch["crops"], batch["boxes"])
+        return found, tricpm.triangulate_frames(tricpm.cameras_of_batch(batch), found,
+                                                config.cpm.a, config.cpm.b)
+
+    frames = [one_frame({k: v[None] for k, v in records[i].items()}) for i in range(len(rows))]
+    found = np.concatenate([np.asarray(f) for f, _ in frames])
+    result = jax.tree.map(lambda *parts: np.concatenate([np.asarray(p) for p in parts]),
+                          *[r for _, r in frames])
+    return found, result
 
 
 def _tricpm_pictures(one: Predictions, workdir: Path, config: Any, crops_source_fn: SourceFn,
@@ -344,6 +354,9 @@ def _tricpm_pictures(one: Predictions, workdir: Path, config: Any, crops_source_
         np.load(cache / "frame.npy"), strict=True))}
     keys = [(subject, sequence, int(f)) for f in one.frame_N]
     rows = np.array([index[k] for k in keys if k in index], np.int64)
+    # At most _TRICPM_FRAMES frames of the take, spread over it: a CPM of Wei et al.'s size
+    # costs about a TFLOP per frame of eight 368-px views.
+    rows = rows[_spread(len(rows), _TRICPM_FRAMES)] if len(rows) > _TRICPM_FRAMES else rows
     if not len(rows):
         logger.warning("no Tri-CPM picture: the crops dataset has no frame of S%d %s",
                        subject, sequence)
