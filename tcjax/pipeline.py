@@ -270,8 +270,8 @@ def runnable_stages(selected: Sequence[Stage], with_imu: bool) -> tuple[Stage, .
             if s not in {stage.selector for stage in kept}]
     if lost:
         raise ValueError(f"stages: {lost} need the IMU stream, and the dataset's examples have "
-                         "no IMU readings (a vision-only dataset, e.g. human36m): select pvh "
-                         "and lstm only")
+                         "no IMU readings (a vision-only dataset, e.g. human36m): select pvh, "
+                         "lstm and tricpm only")
     skipped = [stage.name for stage in selected if stage not in kept]
     if skipped:
         logger.info("the dataset has no IMU readings: %s not trained", ", ".join(skipped))
