@@ -96,12 +96,7 @@ def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | No
         "joints": ((J, 3), f32),
         "joint_quat_wxyz": ((J, 4), f32),
         "bone_offsets": ((J, 3), f32),
-        "camera_numbers": ((C,), i32),
-        "camera_intrinsics": ((C, 4), f32),
-        "camera_dist": ((C, 5), f32),
-        "camera_R": ((C, 3, 3), f32),
-        "camera_t": ((C, 3), f32),
-        "camera_image_hw": ((2,), i32),
+        **camera_spec(C),
     }
     if output == "pvh":
         spec["volume"] = ((grid_size, grid_size, grid_size), u8)
@@ -110,6 +105,16 @@ def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | No
     else:
         spec |= crop_spec(C, J, crop_px)
     return spec
+
+
+def camera_spec(num_cameras: int | None) -> Spec:
+    """The camera keys of an example (any dataset's; ``camera_arrays``): numbers (C,),
+    intrinsics (C, 4), dist (C, 5), R (C, 3, 3), t (C, 3), image_hw (2,); None: the dataset's C."""
+    C = num_cameras
+    f32, i32 = np.dtype(np.float32), np.dtype(np.int32)
+    return {"camera_numbers": ((C,), i32), "camera_intrinsics": ((C, 4), f32),
+            "camera_dist": ((C, 5), f32), "camera_R": ((C, 3, 3), f32), "camera_t": ((C, 3), f32),
+            "camera_image_hw": ((2,), i32)}
 
 
 def crop_spec(num_cameras: int | None, num_joints: int, crop_px: int | None) -> Spec:

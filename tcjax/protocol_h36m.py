@@ -22,7 +22,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from tcjax.protocol import crop_spec
+from tcjax.protocol import camera_spec, crop_spec
 
 FPS = 50.0
 """Frame rate of the release's videos and poses (its D3_Positions are at the video rate)."""
@@ -128,12 +128,7 @@ def example_spec(config: str = "pvh", grid_size: int = 30, crop_px: int = 64) ->
         "volume_extent": ((), f32),
         "volume_voxel_size": ((), f32),
         "joints": ((J, 3), f32),
-        "camera_numbers": ((C,), i32),
-        "camera_intrinsics": ((C, 4), f32),
-        "camera_dist": ((C, 5), f32),
-        "camera_R": ((C, 3, 3), f32),
-        "camera_t": ((C, 3), f32),
-        "camera_image_hw": ((2,), i32),
+        **camera_spec(C),
         "camera_video_hw": ((C, 2), i32),
     }
     if config == "pvh":
