@@ -1,12 +1,13 @@
 """Train the paper's stages from an experiment config.
 
     python -m tcjax.main --config=experiments/demo.py --workdir=work/demo \
-        [--config.pvh.train.learning_rate=3e-4 ...] [--stages=pvh,lstm,fusion]
+        [--config.pvh.train.learning_rate=3e-4 ...] [--stages=pvh,lstm,fusion] [--jobs=2]
 
 ``--stages=pvh,lstm`` is short for ``--config.stages=pvh --config.stages=lstm`` (a tuple field
 takes one value per repeated flag, or a Python literal: ``--config.stages="('pvh', 'lstm')"``).
 The config is locked: an override of a key that does not exist, or of the wrong type, fails
-before anything runs. Rerunning the same command resumes where it stopped.
+before anything runs. Rerunning the same command resumes where it stopped. ``--jobs=N`` trains
+up to N runs whose inputs are ready at once on a CPU machine (tcjax.concurrent_runs).
 
 Many JAX processes (tcjax.distributed; the README's "Training on many JAX processes"): every
 process runs this same command, told its place by ``--coordinator_address``,
@@ -30,6 +31,10 @@ _CONFIG = config_flags.DEFINE_config_file(
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory for checkpoints, caches and metrics.")
 _STAGES = flags.DEFINE_list(
     "stages", None, "Comma-separated subset of pvh,lstm,fusion; overrides config.stages.")
+_JOBS = flags.DEFINE_integer(
+    "jobs", 1, "Train up to this many runs whose inputs are ready at once, each in its own "
+    "process on its share of the CPU cores (tcjax.concurrent_runs): the same results, sooner "
+    "on a CPU machine. 1: one after another, in this process.")
 _DISTRIBUTED = flags.DEFINE_enum(
     "distributed", "auto", distributed.MODES,
     "Start multi-controller JAX: auto (when the flags below, JAX_COORDINATOR_ADDRESS or a SLURM "
@@ -61,7 +66,7 @@ def main(argv: list[str]) -> None:
     config = _CONFIG.value
     if _STAGES.value is not None:
         config.stages = tuple(s for s in _STAGES.value if s)
-    summary = pipeline.train_and_evaluate(config, _WORKDIR.value)
+    summary = pipeline.train_and_evaluate(config, _WORKDIR.value, jobs=_JOBS.value)
     logging.getLogger("tcjax.main").info(
         "validation MPJPE per run (mm): %s; the runs' checkpoints and metrics, predictions/ and "
         "summary.json in %s", {name: s["val_mpjpe_mm"] for name, s in summary["stages"].items()},

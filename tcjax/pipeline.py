@@ -52,6 +52,7 @@ import json
 import logging
 import math
 import numbers
+import pickle
 import shutil
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -61,7 +62,7 @@ import jax
 import ml_collections
 import numpy as np
 
-from tcjax import distributed, files, folds, imu, models, protocol
+from tcjax import concurrent_runs, distributed, files, folds, imu, models, protocol
 from tcjax import input as tcinput
 from tcjax import workdir as tcworkdir
 from tcjax.models.conv3d import CONV_IMPLS
@@ -76,7 +77,7 @@ from tcjax.stages import (
     needs_imu,
     parse_stages,
 )
-from tcjax.trainer import Data, Task, best_step, fit, load_state, make_mesh
+from tcjax.trainer import Data, Task, best_step, fit, load_state, make_mesh, run_result
 
 SourceFn = Callable[[str], Sequence[Any]]
 PerSplit = dict[str, tcinput.NpyArray | np.ndarray]
@@ -370,29 +371,52 @@ class _Pipeline:
         """Whether ``stage`` has fold runs: cross-fitting is on and its stream is read later."""
         return self.num_folds > 0 and self.read_later(stage)
 
+    def prerequisites(self, selected: Sequence[Stage]) -> dict[str, set[str]]:
+        """Per selected stage, the selected stages whose runs must all be trained before its
+        runs start (tcjax.concurrent_runs): those writing the streams it reads, and ``pvh`` for
+        a stage reading the IMU stream when that is placed on vision."""
+        reads = {}
+        for stage in selected:
+            streams = set(stage.reads)
+            if Stream.IMU in streams and self.config.imu.placement == "vision":
+                streams.add(Stream.PVH)
+            reads[stage.name] = streams
+        writers = {stage.writes: stage.name for stage in selected}
+        return concurrent_runs.prerequisites(reads, writers)
+
     def runs(self, stage: Stage) -> tuple[Run, ...]:
         """``stage``'s runs in training order: its fold runs, then the run on all takes."""
         fold_runs = tuple(Run(stage, k) for k in range(self.num_folds))
         return (*(fold_runs if self.cross_fitted(stage) else ()), Run(stage))
 
+    def estimate_rows(self, run: Run) -> dict[str, np.ndarray | None]:
+        """The rows ``run``'s estimates are made for, per split (None: all): a fold run its
+        fold's training takes; the full run every evaluation split and, when a later input
+        reads its stream, the training split (only its validation takes if cross-fitted)."""
+        if run.fold is not None:
+            return {self.train_split: np.flatnonzero(self.fold_id == run.fold)}
+        rows: dict[str, np.ndarray | None] = {s: None for s in self.eval_splits}
+        if self.read_later(run.stage) and self.train_split not in rows:
+            rows[self.train_split] = self.val_rows if self.cross_fitted(run.stage) else None
+        return rows
+
+    def run_estimates(self, run: Run) -> dict[str, tcinput.NpyArray]:
+        """``run``'s estimates on the rows of :meth:`estimate_rows` (made once, then read)."""
+        inputs = [self.stream(read) for read in run.stage.reads]
+        return self._estimates(run, inputs, self.estimate_rows(run))
+
     def _trained_stream(self, stage: Stage) -> PerSplit:
         """The stream on the evaluation splits and, when a later input reads it, the training
         split: the full run's predictions, out-of-fold on the training takes if cross-fitted
         (else in-sample there)."""
-        inputs = [self.stream(read) for read in stage.reads]
-        rows: dict[str, np.ndarray | None] = {s: None for s in self.eval_splits}
-        train = self.train_split
-        if self.read_later(stage) and train not in rows:
-            # Cross-fitted: the fold runs predict the training takes, the full run the rest.
-            rows[train] = self.val_rows if self.cross_fitted(stage) else None
-        streams = self._estimates(Run(stage), inputs, rows)
+        streams = self.run_estimates(Run(stage))
         if not self.cross_fitted(stage):
             return streams
+        train = self.train_split
         out_of_fold = np.array(streams[train][:])
         for k in range(self.num_folds):
             fold_rows = np.flatnonzero(self.fold_id == k)
-            fold = self._estimates(Run(stage, k), inputs, {train: fold_rows})[train]
-            out_of_fold[fold_rows] = fold[fold_rows]
+            out_of_fold[fold_rows] = self.run_estimates(Run(stage, k))[train][fold_rows]
         return {**streams, train: out_of_fold}
 
     def _imu_stream(self) -> PerSplit:
@@ -576,18 +600,99 @@ def _start_pipeline(config: ml_collections.ConfigDict, workdir: Path,
         raise
 
 
+@dataclasses.dataclass(frozen=True)
+class TfdsSources:
+    """``split → tfds.data_source(name, split)`` in ``data_dir``: the default source function,
+    a plain object so that a run's own process (``--jobs``) can be handed it."""
+
+    name: str
+    data_dir: str
+
+    def __call__(self, split: str) -> Sequence[Any]:
+        return tcinput.open_source(self.name, split, self.data_dir)
+
+
+def _open_pipeline(config: ml_collections.ConfigDict, workdir: Path, source_fn: SourceFn,
+                   crops_source_fn: SourceFn, record_fingerprint: bool = True
+                   ) -> tuple[_Pipeline, tuple[Stage, ...]]:
+    """The workdir's pipeline and the selected runs' stages that its data can train."""
+    sources = _open_sources(config, source_fn)
+    selected = runnable_stages(parse_stages(config.stages),
+                               tcinput.has_imu(sources[config.data.train_split][0]))
+    crop_sources = ({s: crops_source_fn(s) for s in sources}
+                    if any(stage.source == "crops" for stage in selected) else None)
+    if not record_fingerprint:  # a run's own process: the parent has checked it
+        return _Pipeline(config, workdir, sources, crop_sources), selected
+    return _start_pipeline(config, workdir, sources, crop_sources), selected
+
+
+def _fit_run(pipe: _Pipeline, run: Run) -> dict[str, Any]:
+    """Trains ``run`` (or reads back its result when it is trained)."""
+    keys = tuple(jax.random.split(jax.random.key(pipe.config.seed), 3))  # init, data, loop
+    task = dataclasses.replace(pipe.task(run.stage), name=run.name)  # for its logs
+    return fit(task, pipe.data(run), pipe.train_config(run), run.directory(pipe.workdir),
+               run.keys(keys), pipe.mesh)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunPayload:
+    """What a run's own process (``--jobs`` > 1, tcjax.concurrent_runs) needs to train it."""
+
+    config: ml_collections.ConfigDict
+    workdir: Path
+    run_name: str
+    source_fn: SourceFn
+    crops_source_fn: SourceFn
+
+
+def fit_run_in_process(payload: RunPayload) -> None:
+    """Trains the payload's run in this process (tcjax.concurrent_runs' entry point), then
+    writes its estimates: the workdir's pipeline opened again, its input estimates read from
+    the workdir."""
+    pipe, selected = _open_pipeline(payload.config, payload.workdir, payload.source_fn,
+                                    payload.crops_source_fn, record_fingerprint=False)
+    runs = {run.name: run for stage in selected for run in pipe.runs(stage)}
+    run = runs[payload.run_name]
+    _fit_run(pipe, run)
+    # Here, beside the other runs, rather than in the parent when a later run asks for them.
+    pipe.run_estimates(run)
+
+
+def _check_jobs(jobs: int, source_fn: SourceFn, crops_source_fn: SourceFn) -> None:
+    """``jobs`` > 1 needs one CPU-only JAX process and source functions that pickle."""
+    if jobs < 1:
+        raise ValueError(f"jobs: expected at least 1, got {jobs}")
+    if jobs == 1:
+        return
+    if jax.process_count() > 1:
+        raise ValueError(f"jobs={jobs}: runs at once are for one process on CPU; with "
+                         f"{jax.process_count()} JAX processes every process trains each run")
+    if jax.default_backend() != "cpu":
+        raise ValueError(f"jobs={jobs}: runs at once are for CPU cores; on "
+                         f"{jax.default_backend()} they would share one device: use --jobs=1")
+    for name, fn in (("source_fn", source_fn), ("crops_source_fn", crops_source_fn)):
+        try:
+            pickle.dumps(fn)
+        except (pickle.PicklingError, AttributeError, TypeError) as e:
+            raise ValueError(f"jobs={jobs}: {name} cannot be handed to a run's process "
+                             f"({e}); give a module-level function or object") from e
+
+
 def train_and_evaluate(
     config: ml_collections.ConfigDict,
     workdir: str | Path,
     source_fn: SourceFn | None = None,
     crops_source_fn: SourceFn | None = None,
+    jobs: int = 1,
 ) -> dict[str, Any]:
     """Runs the runs of ``config.stages`` in order in ``workdir``; finished runs are skipped.
 
     ``source_fn(split)`` gives a split's random-access source of dataset examples; by default the
     tfds data source ``config.data.name`` in ``config.data.data_dir``; ``crops_source_fn``
     likewise the crops dataset's (``config.cpm.dataset``), opened only when the Tri-CPM runs
-    are selected. Nothing is written before
+    are selected. ``jobs`` > 1 trains up to that many runs whose inputs are ready at once, each
+    in its own process on its share of the CPU cores (tcjax.concurrent_runs; the same results).
+    Nothing is written before
     the config, the dataset and the workdir's fingerprint have been checked (ValueError, or
     FileNotFoundError for a dataset that is not built). Returns (and writes to
     ``summary.json``) each run's best step and validation MPJPE (mm), and ``val_mpjpe_mm`` of
@@ -595,29 +700,35 @@ def train_and_evaluate(
     """
     workdir = Path(workdir)
     check_config(config)
-    if source_fn is None:
-        def source_fn(split: str) -> Sequence[Any]:
-            return tcinput.open_source(config.data.name, split, config.data.data_dir)
-    if crops_source_fn is None:
-        def crops_source_fn(split: str) -> Sequence[Any]:
-            return tcinput.open_source(config.cpm.dataset, split, config.data.data_dir)
-    sources = _open_sources(config, source_fn)
-    selected = runnable_stages(parse_stages(config.stages),
-                               tcinput.has_imu(sources[config.data.train_split][0]))
-    crop_sources = ({s: crops_source_fn(s) for s in sources}
-                    if any(stage.source == "crops" for stage in selected) else None)
-    pipe = _start_pipeline(config, workdir, sources, crop_sources)
-    init_key, data_key, loop_key = jax.random.split(jax.random.key(config.seed), 3)
+    source_fn = source_fn or TfdsSources(config.data.name, str(config.data.data_dir))
+    crops_source_fn = crops_source_fn or TfdsSources(config.cpm.dataset,
+                                                     str(config.data.data_dir))
+    _check_jobs(jobs, source_fn, crops_source_fn)
+    pipe, selected = _open_pipeline(config, workdir, source_fn, crops_source_fn)
     summary_path = workdir / "summary.json"
     summary = _read_summary(summary_path)
-    for stage in selected:
-        for run in pipe.runs(stage):
-            task = dataclasses.replace(pipe.task(stage), name=run.name)  # for its logs
-            result = fit(task, pipe.data(run), pipe.train_config(run),
-                         run.directory(workdir), run.keys((init_key, data_key, loop_key)),
-                         pipe.mesh)
-            summary["stages"][run.name] = result
-            summary["val_mpjpe_mm"] = result["val_mpjpe_mm"]
+    runs = [run for stage in selected for run in pipe.runs(stage)]
+
+    def record(run: Run, result: dict[str, Any]) -> None:
+        summary["stages"][run.name] = result
+        summary["val_mpjpe_mm"] = result["val_mpjpe_mm"]
+        distributed.on_primary("summary", lambda: files.write_text(
+            summary_path, json.dumps(summary, indent=2)))
+
+    if jobs == 1:
+        for run in runs:
+            record(run, _fit_run(pipe, run))
+    else:
+        concurrent_runs.train_concurrently(
+            runs, stage_of=lambda run: run.stage.name, needs=pipe.prerequisites(selected),
+            prepare=pipe.data,
+            payload=lambda run: RunPayload(config, workdir, run.name, source_fn,
+                                           crops_source_fn),
+            finished=lambda run: record(run, run_result(run.directory(workdir))),
+            jobs=jobs)
+        # The last run's validation error, as one after another would leave it.
+        if runs:
+            summary["val_mpjpe_mm"] = summary["stages"][runs[-1].name]["val_mpjpe_mm"]
             distributed.on_primary("summary", lambda: files.write_text(
                 summary_path, json.dumps(summary, indent=2)))
     pipe.write_predictions()

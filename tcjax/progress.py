@@ -10,11 +10,16 @@ closes.
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Any, TextIO
 
 LOG_INTERVAL_S = 30.0
 """Seconds between a bar's redraws when its stream is not a terminal."""
+
+AS_LOG_ENV = "TCJAX_BARS_AS_LOG"
+"""Set (to 1) in the environment, bars redraw as in a log even on a terminal: what processes
+that share one terminal do (tcjax.concurrent_runs), whose bars would overwrite each other."""
 
 
 def is_terminal(stream: TextIO | None) -> bool:
@@ -34,6 +39,6 @@ def bar_options(stream: TextIO | None = None, terminal_interval_s: float = 0.1
     held to that interval too (``maxinterval``; its default would redraw a slow bar every
     10 s)."""
     stream = sys.stderr if stream is None else stream
-    if is_terminal(stream):
+    if is_terminal(stream) and not os.environ.get(AS_LOG_ENV):
         return {"file": stream, "mininterval": terminal_interval_s}
     return {"file": stream, "mininterval": LOG_INTERVAL_S, "maxinterval": LOG_INTERVAL_S}

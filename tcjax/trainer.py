@@ -324,7 +324,21 @@ def fit(
             _train(task, data, cfg, directory, keys, mesh, checkpoints, latest)
         else:
             logger.info("%s: trained to step %d already; skipped", task.name, latest)
-        return {"best_step": checkpoints.best_step(), "val_mpjpe_mm": checkpoints.best_metric()}
+        return _result(checkpoints)
+    finally:
+        checkpoints.close()
+
+
+def _result(checkpoints: StageCheckpoints) -> dict[str, float | int | None]:
+    return {"best_step": checkpoints.best_step(), "val_mpjpe_mm": checkpoints.best_metric()}
+
+
+def run_result(directory: Path) -> dict[str, float | int | None]:
+    """``{"best_step", "val_mpjpe_mm"}`` of the run trained in ``directory``, as :func:`fit`
+    returns them."""
+    checkpoints = StageCheckpoints(directory / "checkpoints")
+    try:
+        return _result(checkpoints)
     finally:
         checkpoints.close()
 
