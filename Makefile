@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed-dev
 TORCH_VENV ?= .venv-torch
 
 .PHONY: install test test-heavy lint bench synth dataset train train-multiprocess sweep eval demo \
-	demo-tricpm cameras benchmark view
+	cameras benchmark view
 
 # The pipeline's places. DATA is a TotalCapture root: a real download
 # (`make dataset DATA=/path/to/TotalCapture`, remembered in DATA_MEMO, so that the `make train`
@@ -31,13 +31,18 @@ EXPERIMENT := $(basename $(notdir $(firstword $(subst :, ,$(CONFIG)))))
 WORKDIR    ?= work/$(EXPERIMENT)
 RESULTS    ?= results/$(EXPERIMENT)
 ARGS       ?=
+# Runs trained at once, each in its own process on its share of the cores (tcjax.concurrent_runs;
+# CPU only): 1 trains them one after another. The demo's small models train sooner two at a time
+# on 2 cores; it takes one per core, up to 4.
+JOBS       ?= 1
+DEMO_JOBS  ?= $(shell n=$$(nproc); echo $$(( n < 4 ? n : 4 )))
 
 install: $(STAMP)
 
 # JAX's persistent compilation cache for the pipeline's steps: a rerun after a change (a new
 # config, another dataset) skips the compilations it has seen.
 JAX_CACHE ?= $(CURDIR)/.cache/jax
-synth dataset train train-multiprocess sweep eval demo demo-tricpm demo-h36m cameras view: \
+synth dataset train train-multiprocess sweep eval demo demo-h36m cameras view: \
 	export JAX_COMPILATION_CACHE_DIR = $(JAX_CACHE)
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
@@ -110,10 +115,11 @@ train: $(TRAIN_STAMP)
 $(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG))) experiments/__init__.py \
 		tcjax/main.py tcjax/pipeline.py tcjax/stages.py tcjax/trainer.py tcjax/input.py \
 		tcjax/checkpoint.py tcjax/metrics.py tcjax/imu.py tcjax/kinematics.py tcjax/pvh.py \
-		tcjax/tricpm.py tcjax/heatmaps.py tcjax/triangulation.py $(wildcard tcjax/models/*.py)
+		tcjax/tricpm.py tcjax/heatmaps.py tcjax/triangulation.py tcjax/concurrent_runs.py \
+		$(wildcard tcjax/models/*.py)
 	if [ -e $@ ]; then rm -rf $(WORKDIR); fi
 	$(PY) -m tcjax.main --config=$(CONFIG) --workdir=$(WORKDIR) \
-		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
+		--config.data.data_dir=$(TFDS_DIR) --jobs=$(JOBS) $(ARGS)
 	touch $@
 
 # The same training on NPROC local JAX processes, one CPU device each, coordinator on localhost
@@ -151,24 +157,12 @@ view: $(VIEW_STAMP) $(TRAIN_STAMP)
 	$(PY) -m tcjax.view --capture=$(DATA) --workdir=$(WORKDIR) --out=$(RESULTS)/view.rrd \
 		$(if $(VIEW_SEQUENCE),--sequence=$(VIEW_SEQUENCE)) $(VIEW_ARGS)
 
-# Always the synthetic capture and the demo config, whatever DATA and CONFIG say.
+# Always the synthetic capture and the demo config with Tri-CPM (experiments/demo.py:tricpm: the
+# paper's three stages and Tri-CPM's CPM, LSTM and fusion), whatever DATA and CONFIG say; its
+# capture's pvh and crops configs; the runs two at a time on a 2-core machine (JOBS).
 demo:
-	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py
-
-# Tri-CPM (experiments/demo.py:tricpm) added to the demo: its trained workdir (make demo's,
-# reused), the crops config of its capture, then Tri-CPM's runs (the CPM, its LSTM, its fusion)
-# in that workdir and the evaluation with their rows → results/demo_tricpm.
-TRICPM_STAMP := work/demo/.complete-tricpm
-demo-tricpm: $(TRICPM_STAMP)
-	@cat results/demo_tricpm/evaluation.md
-$(TRICPM_STAMP): tcjax/tricpm.py tcjax/heatmaps.py tcjax/models/cpm.py experiments/demo.py
-	@$(MAKE) --no-print-directory train DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py
-	@$(MAKE) --no-print-directory dataset DATA=$(SYNTH_DIR) DATASET_CONFIGS=crops
-	$(PY) -m tcjax.main --config=experiments/demo.py:tricpm --workdir=work/demo \
-		--config.data.data_dir=data/tfds/synth --stages=tricpm
-	$(PY) -m tcjax.evaluate --workdir=work/demo --out=results/demo_tricpm --capture=$(SYNTH_DIR) \
-		--config=experiments/demo.py:tricpm --data_dir=data/tfds/synth > /dev/null
-	touch $@
+	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py:tricpm \
+		DATASET_CONFIGS=pvh$(comma)crops JOBS=$(DEMO_JOBS)
 
 # Seen and unseen cameras (experiments/cameras.py) on the demo's capture: trained on cameras
 # 1, 3, 5, 7; one table on those, one on cameras 2, 4, 6, 8 (results/cameras/*_cameras/).
