@@ -1,13 +1,17 @@
-"""The demo: all three stages on the embedded synthetic capture, in minutes on 2 CPU cores.
+"""The demo: the paper's three stages and Tri-CPM on the synthetic capture, in minutes on 2 CPU
+cores (``make demo``).
 
-    make dataset             # the synthetic capture's tfds dataset → data/tfds/synth
-    python -m tcjax.main --config=experiments/demo.py --workdir=work/demo \
-        --config.data.data_dir=data/tfds/synth
+    make dataset DATASET_CONFIGS=pvh,crops   # the capture's tfds configs → data/tfds/synth
+    python -m tcjax.main --config=experiments/demo.py:tricpm --workdir=work/demo \
+        --config.data.data_dir=data/tfds/synth --jobs=2
 
 Measured (2-core VM, idle; the demo capture of 60 frames per take: 1440 training frames in 24
-takes, 180 validation frames in 3 held-out takes): 5 min 17 s for all ten runs (the ConvNet and
-both LSTMs cross-fitted over two folds, the fold runs at half the steps); validation MPJPE pvh
-135 mm, lstm_pvh 124 mm, lstm_imu 36 mm, fused 49 mm. The test table is in the README.
+takes, 180 validation frames in 3 held-out takes): all 17 runs (the ConvNet, the CPM and the
+three LSTMs cross-fitted over two folds, the fold runs at half the steps) in 5 min 29 s two at
+a time on a fresh clone (tcjax.concurrent_runs; 8.5–9 min one after another); validation MPJPE
+pvh 141.6 mm, lstm_pvh 129.4, lstm_imu 44.7, fusion 55.3, cpm (Tri-CPM) 125.7, lstm_tricpm
+172.2, fusion_tricpm 82.8. The test table is in the README. Without ``:tricpm`` the paper's ten
+runs alone (the ``crops`` config is then not read).
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
 machine has two cores); the LSTMs and the fusion layer train with the paper's optimiser
@@ -26,8 +30,8 @@ from experiments import base_config, parse_arg, shrink_to_runlocal, use_demo_cpm
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
-    """``arg``: ``tricpm`` (Tri-CPM's runs too: ``make demo-tricpm``), ``runlocal`` (tiny
-    nets, two steps per stage)."""
+    """``arg``: ``tricpm`` (Tri-CPM's runs too, as ``make demo`` trains them), ``runlocal``
+    (tiny nets, two steps per stage)."""
     args = parse_arg(arg, tricpm=False, runlocal=False)
     config = base_config()
     # Narrow layers: the machine has two cores. Winograd's 3³ convolutions are the fastest on
@@ -48,7 +52,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # The paper's fusion rate (1e-4) moves a freshly initialised layer slowly; its steps are
     # cheap (well under a millisecond), so it gets many.
     config.fusion.train.update(batch_size=64, num_steps=2000, eval_every_steps=500)
-    # Tri-CPM (make demo-tricpm; config.stages' "tricpm") on the crops config.
+    # Tri-CPM (make demo; config.stages' "tricpm") on the crops config.
     config.cpm.dataset = "total_capture/crops"
     use_demo_cpm(config)
     if args.tricpm:

@@ -1,26 +1,31 @@
-"""Training runs that do not read each other, trained at once, each in a process of its own.
+"""Training runs that do not read each other, trained at once in worker processes (``--jobs``).
 
     python -m tcjax.main --config=experiments/demo.py --workdir=work/demo --jobs=2
 
 A stage's runs (its fold runs and its run on all takes) never read each other's estimates, and
 a stage reads only the streams of the stages before it (tcjax.stages). So the runs of
-:func:`tcjax.pipeline.train_and_evaluate` form a graph: with ``jobs`` = N, up to N runs whose
-prerequisites are trained (:func:`prerequisites`) train at once, in training order as far as the
-graph allows. Each runs in a fresh Python process (``python -m tcjax.concurrent_runs``) pinned
-to its own share of the CPU cores (:func:`core_slots`); a share of one core also tells XLA to
-use one thread (:data:`ONE_THREAD_XLA_FLAGS`), because its thread pool costs more than it gives
-a small model there (the demo's ConvNet: about 15 % slower on two threads than on one, on a
-2-core VM).
+:func:`tcjax.pipeline.train_and_evaluate` form a graph: with ``jobs`` = N, N worker processes
+each take the next run whose prerequisites are trained (:func:`prerequisites`), stages that
+read only the data first (:func:`start_order`). Each worker is pinned to its own share of the
+CPU cores (:func:`core_slots`) and keeps its Python, JAX and compiled steps from one run to the
+next; a share of one core also tells XLA to use one thread (:data:`ONE_THREAD_XLA_FLAGS`): its
+thread pool costs a small model more than it gives (the demo's ConvNet trains about 15 %
+faster on one thread than on two, on a 2-core VM). A worker also writes its run's estimates,
+so the parent only prepares inputs, records ``summary.json`` as runs finish, and stops every
+worker when one run fails.
 
-This is for CPU machines, where a small model does not keep the cores busy: two of the demo's
-ConvNet runs at once train about 1.4 times the steps per second of one after another (2-core
-VM). A GPU is one device that two processes would share: there ``jobs`` must be 1.
+This is for CPU machines, where one small model does not keep the cores busy: the demo's 17
+runs train in 4 min 58 s two at a time against 8 min 30 s to 9 min one after another (2-core
+VM, warm compilation cache). A GPU is one device that two processes would share: there
+``jobs`` must be 1.
 
-The results are the runs' own: a run's outcome depends only on its config, its keys and its
-data (tcjax.pipeline), not on what trains beside it or on how many threads XLA has (measured:
-the demo's ConvNet on one thread and on two gives the same validation and test errors to the
-digit). The parent process prepares each run's inputs (the estimates of the runs it reads) before
-it starts it, writes ``summary.json`` as runs finish, and stops every run when one fails.
+**What it changes in the results.** A run depends only on its config, keys and data, not on
+what trains beside it, and a run with the same ``jobs`` on the same machine is repeated to the
+bit. But XLA's CPU code depends on how many cores the process may use: the demo's ConvNet
+pinned to one core validates at 141.6 mm where the same run on two cores gives 139.4 (the
+difference of the last bits, grown over 1000 steps of Adam). So ``--jobs=2`` and ``--jobs=1``
+train to different, equally valid, results, as two machines do; compare runs made with the
+same ``jobs``. Over a few steps they agree to float precision (tests/test_concurrent_runs.py).
 """
 
 from __future__ import annotations
@@ -42,7 +47,6 @@ logger = logging.getLogger(__name__)
 
 ONE_THREAD_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 """XLA's CPU backend on one thread (Eigen's pool off), for a process pinned to one core."""
-
 
 
 def core_slots(jobs: int, cores: Sequence[int] | None = None) -> list[tuple[int, ...]]:

@@ -726,9 +726,12 @@ def train_and_evaluate(
                                            crops_source_fn),
             finished=lambda run: record(run, run_result(run.directory(workdir))),
             jobs=jobs)
-        # The last run's validation error, as one after another would leave it.
+        # In training order, with the last run's validation error, as one after another
+        # would leave them (they finished in another order).
         if runs:
-            summary["val_mpjpe_mm"] = summary["stages"][runs[-1].name]["val_mpjpe_mm"]
+            ordered = {run.name: summary["stages"].pop(run.name) for run in runs}
+            summary["stages"] = {**summary["stages"], **ordered}
+            summary["val_mpjpe_mm"] = ordered[runs[-1].name]["val_mpjpe_mm"]
             distributed.on_primary("summary", lambda: files.write_text(
                 summary_path, json.dumps(summary, indent=2)))
     pipe.write_predictions()

@@ -31,6 +31,22 @@ def test_prerequisites_follow_the_streams_a_stage_reads():
                      "fusion_tricpm": {"lstm_imu"}}
 
 
+def test_runs_start_by_depth_so_the_roots_train_beside_each_other():
+    needs = {"pvh": set(), "lstm_pvh": {"pvh"}, "lstm_imu": {"pvh"},
+             "fusion": {"lstm_pvh", "lstm_imu"}, "cpm": set(), "lstm_tricpm": {"cpm"},
+             "fusion_tricpm": {"lstm_tricpm", "lstm_imu"}}
+    assert concurrent_runs.depths(needs) == {
+        "pvh": 0, "cpm": 0, "lstm_pvh": 1, "lstm_imu": 1, "lstm_tricpm": 1, "fusion": 2,
+        "fusion_tricpm": 2}
+    runs = ["pvh/fold0", "pvh", "lstm_pvh", "lstm_imu", "fusion", "cpm/fold0", "cpm",
+            "lstm_tricpm", "fusion_tricpm"]  # training order
+    order = concurrent_runs.start_order(runs, lambda run: run.split("/")[0], needs)
+    assert order == ["pvh/fold0", "pvh", "cpm/fold0", "cpm", "lstm_pvh", "lstm_imu",
+                     "lstm_tricpm", "fusion", "fusion_tricpm"]
+    with pytest.raises(ValueError, match="a cycle"):
+        concurrent_runs.depths({"a": {"b"}, "b": {"a"}})
+
+
 def test_the_pipeline_knows_the_imu_stream_placed_on_vision_waits_for_the_convnet(tmp_path):
     config = tiny_config()
     pipe, selected = pipeline._open_pipeline(config, tmp_path, fake_sources().__getitem__,
@@ -49,7 +65,7 @@ def test_two_jobs_train_the_same_runs_to_the_same_results(tmp_path):
     one = pipeline.train_and_evaluate(tiny_config(), tmp_path / "one", sources.__getitem__)
     two = pipeline.train_and_evaluate(tiny_config(), tmp_path / "two", sources.__getitem__,
                                       jobs=2)
-    assert set(two["stages"]) == set(one["stages"]) and len(one["stages"]) == 10
+    assert list(two["stages"]) == list(one["stages"]) and len(one["stages"]) == 10
     for name, result in one["stages"].items():
         assert two["stages"][name]["best_step"] == result["best_step"], name
         np.testing.assert_allclose(two["stages"][name]["val_mpjpe_mm"],
