@@ -95,3 +95,14 @@ def test_a_failing_run_stops_the_others_and_names_itself(tmp_path):
     config.pvh.train.learning_rate = 1e30  # the first update makes the next loss non-finite
     with pytest.raises(concurrent_runs.RunFailed, match="pvh/fold0|pvh/fold1"):
         pipeline.train_and_evaluate(config, tmp_path, fake_sources().__getitem__, jobs=2)
+
+
+def test_jobs_refuse_a_gpu_and_many_jax_processes(monkeypatch):
+    sources = fake_sources()
+    monkeypatch.setattr(pipeline.jax, "default_backend", lambda: "gpu")
+    with pytest.raises(ValueError, match="on gpu they would share one device"):
+        pipeline._check_jobs(2, sources.__getitem__, sources.__getitem__)
+    pipeline._check_jobs(1, sources.__getitem__, sources.__getitem__)  # one job: anywhere
+    monkeypatch.setattr(pipeline.jax, "process_count", lambda: 2)
+    with pytest.raises(ValueError, match="with 2 JAX processes"):
+        pipeline._check_jobs(2, sources.__getitem__, sources.__getitem__)
