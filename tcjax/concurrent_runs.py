@@ -6,7 +6,8 @@ A stage's runs (its fold runs and its run on all takes) never read each other's 
 a stage reads only the streams of the stages before it (tcjax.stages). So the runs of
 :func:`tcjax.pipeline.train_and_evaluate` form a graph: with ``jobs`` = N, N worker processes
 each take the next run whose prerequisites are trained (:func:`prerequisites`), stages that
-read only the data first (:func:`start_order`). Each worker is pinned to its own share of the
+read only the data first and a stage's run on all takes before its fold runs
+(:func:`start_order`). Each worker is pinned to its own share of the
 CPU cores (:func:`core_slots`) and keeps its Python, JAX and compiled steps from one run to the
 next; a share of one core also tells XLA to use one thread (:data:`ONE_THREAD_XLA_FLAGS`): its
 thread pool costs a small model more than it gives (the demo's ConvNet trains about 15 %
@@ -127,12 +128,14 @@ def depths(needs: Mapping[str, set[str]]) -> dict[str, int]:
 
 
 def start_order(runs: Sequence[Any], stage_of: Callable[[Any], str],
-                needs: Mapping[str, set[str]]) -> list[Any]:
-    """``runs`` by the depth of their stage (:func:`depths`), then in training order: every
-    stage that reads only the data (the ConvNet, the CPM) starts before any that waits, so
-    the long roots run beside each other instead of one after the last LSTM."""
+                needs: Mapping[str, set[str]], steps_of: Callable[[Any], int]) -> list[Any]:
+    """``runs`` by the depth of their stage (:func:`depths`), then the most steps first, then in
+    training order. Every stage that reads only the data (the ConvNet, the CPM) starts before
+    any that waits, so the long roots run beside each other instead of one after the last LSTM;
+    and a stage's run on all takes starts before its fold runs, which then share the other
+    cores while it trains (two folds of half the steps beside it: no core waits)."""
     depth = depths(needs)
-    return sorted(runs, key=lambda run: depth.get(stage_of(run), 0))  # a stable sort
+    return sorted(runs, key=lambda run: (depth.get(stage_of(run), 0), -steps_of(run)))
 
 
 def _serve(conn: Connection, cores: tuple[int, ...]) -> None:
@@ -181,6 +184,7 @@ def train_concurrently(
     runs: Sequence[Any],
     stage_of: Callable[[Any], str],
     needs: Mapping[str, set[str]],
+    steps_of: Callable[[Any], int],
     prepare: Callable[[Any], None],
     payload: Callable[[Any], Any],
     finished: Callable[[Any], None],
@@ -189,7 +193,8 @@ def train_concurrently(
     """Trains ``runs`` (in training order) ``jobs`` at a time, in ``jobs`` worker processes.
 
     A run starts when every run of the stages ``needs[stage_of(run)]`` names has finished (runs of
-    stages not among ``runs`` count as finished), in :func:`start_order`. ``prepare(run)`` runs
+    stages not among ``runs`` count as finished), in :func:`start_order` (``steps_of(run)``: its
+    training steps). ``prepare(run)`` runs
     in this process first (the run's input estimates); ``payload(run)`` is sent to a worker,
     which passes it to :func:`tcjax.pipeline.fit_run_in_process`; ``finished(run)`` is called
     here when it succeeded. A worker keeps its Python, JAX and compiled steps from one run to
@@ -197,7 +202,7 @@ def train_concurrently(
     failure stops every worker and raises :class:`RunFailed` naming the run.
     """
     slots = core_slots(jobs)
-    pending = start_order(runs, stage_of, needs)
+    pending = start_order(runs, stage_of, needs, steps_of)
     remaining = collections.Counter(stage_of(run) for run in runs)
 
     def ready(run: Any) -> bool:

@@ -721,7 +721,7 @@ def train_and_evaluate(
     else:
         concurrent_runs.train_concurrently(
             runs, stage_of=lambda run: run.stage.name, needs=pipe.prerequisites(selected),
-            prepare=pipe.data,
+            steps_of=lambda run: pipe.train_config(run).num_steps, prepare=pipe.data,
             payload=lambda run: RunPayload(config, workdir, run.name, source_fn,
                                            crops_source_fn),
             finished=lambda run: record(run, run_result(run.directory(workdir))),

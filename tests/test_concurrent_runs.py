@@ -38,11 +38,14 @@ def test_runs_start_by_depth_so_the_roots_train_beside_each_other():
     assert concurrent_runs.depths(needs) == {
         "pvh": 0, "cpm": 0, "lstm_pvh": 1, "lstm_imu": 1, "lstm_tricpm": 1, "fusion": 2,
         "fusion_tricpm": 2}
-    runs = ["pvh/fold0", "pvh", "lstm_pvh", "lstm_imu", "fusion", "cpm/fold0", "cpm",
-            "lstm_tricpm", "fusion_tricpm"]  # training order
-    order = concurrent_runs.start_order(runs, lambda run: run.split("/")[0], needs)
-    assert order == ["pvh/fold0", "pvh", "cpm/fold0", "cpm", "lstm_pvh", "lstm_imu",
-                     "lstm_tricpm", "fusion", "fusion_tricpm"]
+    runs = ["pvh/fold0", "pvh/fold1", "pvh", "lstm_pvh", "lstm_imu", "fusion", "cpm/fold0",
+            "cpm", "lstm_tricpm", "fusion_tricpm"]  # training order
+    steps = {"pvh": 1000, "cpm": 600, "fusion": 2000}  # the others 400, fold runs half
+    order = concurrent_runs.start_order(
+        runs, lambda run: run.split("/")[0], needs,
+        lambda run: steps.get(run.split("/")[0], 400) // (2 if "/" in run else 1))
+    assert order == ["pvh", "cpm", "pvh/fold0", "pvh/fold1", "cpm/fold0", "lstm_pvh",
+                     "lstm_imu", "lstm_tricpm", "fusion", "fusion_tricpm"]
     with pytest.raises(ValueError, match="a cycle"):
         concurrent_runs.depths({"a": {"b"}, "b": {"a"}})
 
