@@ -37,6 +37,9 @@ from other data leaves nothing behind.
 
 Validation rows pick every run's best checkpoint and are never trained on.
 
+On a CPU machine ``jobs`` > 1 trains the runs that do not read each other at once, in worker
+processes on their own cores (tcjax.concurrent_runs); the workdir and its files are the same.
+
 Many JAX processes (tcjax.distributed): every process walks the same runs; process 0 alone
 writes the files above, and the others wait for what they then read.
 
@@ -709,11 +712,14 @@ def train_and_evaluate(
     summary = _read_summary(summary_path)
     runs = [run for stage in selected for run in pipe.runs(stage)]
 
+    def save_summary() -> None:
+        distributed.on_primary("summary", lambda: files.write_text(
+            summary_path, json.dumps(summary, indent=2)))
+
     def record(run: Run, result: dict[str, Any]) -> None:
         summary["stages"][run.name] = result
         summary["val_mpjpe_mm"] = result["val_mpjpe_mm"]
-        distributed.on_primary("summary", lambda: files.write_text(
-            summary_path, json.dumps(summary, indent=2)))
+        save_summary()
 
     if jobs == 1:
         for run in runs:
@@ -732,7 +738,6 @@ def train_and_evaluate(
             ordered = {run.name: summary["stages"].pop(run.name) for run in runs}
             summary["stages"] = {**summary["stages"], **ordered}
             summary["val_mpjpe_mm"] = ordered[runs[-1].name]["val_mpjpe_mm"]
-            distributed.on_primary("summary", lambda: files.write_text(
-                summary_path, json.dumps(summary, indent=2)))
+            save_summary()
     pipe.write_predictions()
     return summary
