@@ -96,8 +96,10 @@ def test_jobs_refuse_sources_a_run_process_cannot_be_handed(tmp_path):
 def test_a_failing_run_stops_the_others_and_names_itself(tmp_path):
     config = tiny_config()
     config.pvh.train.learning_rate = 1e30  # the first update makes the next loss non-finite
-    # The ConvNet's run on all takes starts first, beside a fold run: either fails first.
-    with pytest.raises(concurrent_runs.RunFailed, match=r"^pvh(/fold\d)?: FloatingPointError"):
+    # The ConvNet's run on all takes starts first, beside a fold run: either fails first (a
+    # non-finite loss, or, for a fold run of one step, its non-finite validation error).
+    with pytest.raises(concurrent_runs.RunFailed,
+                       match=r"^pvh(/fold\d)?: (FloatingPointError|ValueError): .*(nan|inf)"):
         pipeline.train_and_evaluate(config, tmp_path, fake_sources().__getitem__, jobs=2)
 
 
