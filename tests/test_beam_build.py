@@ -59,7 +59,7 @@ def _prepare(data_dir: Path, config: str, beam_flags: str | None, num_workers: i
 
 
 def _version_dir(data_dir: Path, config: str) -> Path:
-    return data_dir / "total_capture" / config / "1.1.0"
+    return data_dir / "total_capture" / config / str(Builder.VERSION)
 
 
 def _decoded(data_dir: Path, config: str) -> dict[str, list[tuple[str, dict[str, tuple]]]]:
@@ -114,7 +114,7 @@ def test_beam_and_pool_builds_give_the_same_examples_and_metadata(tmp_path):
         assert {"stream_frames", "dropped_frames", "skeleton", "mattes"} <= set(report)
     # Only the dataset is left: no reports directory, no scratch space, nothing incomplete.
     config_dir = _version_dir(tmp_path / "beam", "mattes").parent
-    assert [p.name for p in config_dir.iterdir()] == ["1.1.0"]
+    assert [p.name for p in config_dir.iterdir()] == [str(Builder.VERSION)]
     assert not any(p.is_dir() for p in _version_dir(tmp_path / "beam", "mattes").iterdir())
 
 
@@ -188,7 +188,7 @@ def test_a_beam_build_killed_outright_leaves_no_dataset_and_its_workers_exit(tmp
         tfds.data_source("total_capture/mattes", data_dir=str(data_dir))
 
     builder = _prepare(data_dir, "mattes", IN_PROCESS)  # the next build clears up and finishes
-    assert [p.name for p in config_dir.iterdir()] == ["1.1.0"]
+    assert [p.name for p in config_dir.iterdir()] == [str(Builder.VERSION)]
     assert {k: v.num_examples for k, v in builder.info.splits.items()} == DUMMY_SPLITS
 
 

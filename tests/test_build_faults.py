@@ -148,6 +148,8 @@ def test_many_frames_without_a_performer_warn_with_the_count(
     assert "s1/rom1: NO PERFORMER FOUND in 2 of 5 frames (40%" in caplog.text
     with pytest.raises(ValueError, match="max_missing_centre_fraction"):
         BuildOptions(max_missing_centre_fraction=1.5)
+    with pytest.raises(ValueError, match="centre_height_m: expected None or a height"):
+        BuildOptions(centre_height_m=float("nan"))
 
 
 def test_the_dummy_capture_finds_its_performer(capture, tmp_path, caplog):

@@ -24,6 +24,7 @@ from tests.conftest import DUMMY
 REPO = Path(__file__).resolve().parents[1]
 DUMMY_SPLITS = {"train": 5, "test": 10, "test_seen": 5, "test_unseen": 5}
 OVERWRITE = tfds.download.GenerateMode.REUSE_CACHE_IF_EXISTS  # what `--overwrite` maps to
+VERSION = str(Builder.VERSION)  # the version directory a build writes
 
 
 def _prepare(data_dir: Path, manual_dir: Path, mode=OVERWRITE) -> Builder:
@@ -44,7 +45,7 @@ def _config_dir(data_dir: Path) -> Path:
 
 
 def _snapshot(data_dir: Path) -> dict[str, bytes]:
-    version = _config_dir(data_dir) / "1.1.0"
+    version = _config_dir(data_dir) / VERSION
     return {p.name: p.read_bytes() for p in sorted(version.iterdir())}
 
 
@@ -89,7 +90,7 @@ def test_a_rebuild_that_fails_keeps_the_finished_dataset(copies, monkeypatch):
     with pytest.raises(OSError, match="No space left"):
         _prepare(data_dir, capture)
     assert _snapshot(data_dir) == before
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == [VERSION]
     assert _split_sizes(data_dir) == DUMMY_SPLITS
 
 
@@ -129,7 +130,7 @@ def test_a_rebuild_killed_outright_keeps_the_finished_dataset_and_the_next_clear
     assert run.returncode == -9, run.stderr[-3000:]
     assert _snapshot(data_dir) == before
     assert _split_sizes(data_dir) == DUMMY_SPLITS
-    leftovers = [p for p in _config_dir(data_dir).iterdir() if p.name != "1.1.0"]
+    leftovers = [p for p in _config_dir(data_dir).iterdir() if p.name != VERSION]
     assert leftovers and all(p.name.startswith("incomplete.") for p in leftovers)
     assert any((p / "scratch").is_dir() for p in leftovers)
 
@@ -138,14 +139,14 @@ def test_a_rebuild_killed_outright_keeps_the_finished_dataset_and_the_next_clear
         builder = _prepare(data_dir, capture)
     for p in leftovers:
         assert f"removing {p} (left by a build that did not finish)" in caplog.text
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
-    assert builder.data_dir == str(_config_dir(data_dir) / "1.1.0")
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == [VERSION]
+    assert builder.data_dir == str(_config_dir(data_dir) / VERSION)
     expected = {"train": 5, "test": 5, "test_seen": 5}
     assert _split_sizes(data_dir) == expected
     reread = tfds.builder("total_capture/mattes", data_dir=str(data_dir))
     assert {k: v.num_examples for k, v in reread.info.splits.items()} == expected
     for name in ("dataset_info.json", "features.json", "metadata.json"):
-        text = (_config_dir(data_dir) / "1.1.0" / name).read_text()
+        text = (_config_dir(data_dir) / VERSION / name).read_text()
         assert "incomplete" not in text and str(data_dir) not in text, name
 
 
@@ -157,15 +158,15 @@ def test_without_an_atomic_exchange_the_old_version_is_renamed_aside_and_restore
     capture, data_dir = copies
     monkeypatch.setattr(publish, "_exchange", lambda a, b: False)
     _prepare(data_dir, capture)
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == [VERSION]
     assert _split_sizes(data_dir) == DUMMY_SPLITS
 
-    version = _config_dir(data_dir) / "1.1.0"
+    version = _config_dir(data_dir) / VERSION
     (version / "marker").write_text("the old version")  # a new build would not have it
     before = _snapshot(data_dir)
-    os.rename(version, version.with_name("superseded.1.1.0"))  # killed between the renames
+    os.rename(version, version.with_name(f"superseded.{VERSION}"))  # killed between the renames
     _prepare(data_dir, capture, tfds.download.GenerateMode.REUSE_DATASET_IF_EXISTS)
-    assert [p.name for p in _config_dir(data_dir).iterdir()] == ["1.1.0"]
+    assert [p.name for p in _config_dir(data_dir).iterdir()] == [VERSION]
     assert _snapshot(data_dir) == before  # restored, then reused as it is
 
 

@@ -353,14 +353,15 @@ def test_an_interrupted_build_leaves_nothing_finished_and_a_rerun_completes(
     with pytest.raises(KeyboardInterrupt):
         _prepare(_builder(data_dir), capture)
     version_dir = data_dir / "total_capture" / "mattes"
-    assert not (version_dir / "1.1.0").exists()
+    version = str(_builder(data_dir).VERSION)  # the directory a finished build leaves
+    assert not (version_dir / version).exists()
     assert not list(version_dir.glob("incomplete*"))  # tfds removed its temporary directory
 
     monkeypatch.setattr(sequence, "frame_examples", real)
     builder = _builder(data_dir)
     _prepare(builder, capture)
     assert {k: v.num_examples for k, v in builder.info.splits.items()} == DUMMY_SPLITS
-    assert sorted(p.name for p in (version_dir / "1.1.0").iterdir() if p.is_dir()) == []
+    assert sorted(p.name for p in (version_dir / version).iterdir() if p.is_dir()) == []
 
 
 def test_worker_processes_build_what_this_process_builds(capture, tmp_path):
@@ -432,6 +433,7 @@ for i in range(len(sources["test"])):
     out["frames"].append({
         "key": [ex["subject"], ex["sequence"].decode(), ex["frame"]],
         "centre_to_hips_m": float(np.linalg.norm(ex["volume_centre"] - ex["joints"][hips])),
+        "centre_height_m": float(ex["volume_centre"][1]),
         "volume_at_spine": int(ex["volume"][tuple(idx)]),
         "volume_p99": float(np.percentile(ex["volume"], 99)),
         "volume_occupied": float((ex["volume"] > 0).mean()),
@@ -489,6 +491,8 @@ def test_builds_and_reads_without_tensorflow(capture, tmp_path):
     frames = out["frames"]
     assert sorted(f["key"][0] for f in frames) == [1] * 5 + [4] * 5
     assert max(f["centre_to_hips_m"] for f in frames) < 0.3
+    # Horizontally the mattes' centroid; vertically the fixed height above the floor.
+    assert {round(f["centre_height_m"], 6) for f in frames} == {BuildOptions().centre_height_m}
     # Soft mattes a few pixels wide multiply to faint occupancy, but it is the body's: the voxel at
     # the spine is brighter than 99 % of the cube, and most of the cube is empty.
     assert np.mean([f["volume_at_spine"] > f["volume_p99"] for f in frames]) > 0.8

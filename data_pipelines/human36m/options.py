@@ -24,6 +24,9 @@ class BuildOptions:
         30³, 2 cm fine voxels, masks downsampled to at most 240 pixels wide).
       crop_m: side of a crop, metres at the performer's depth (2.2: a standing adult with
         raised arms); crop_px: side of a stored crop, pixels.
+      centre_height_m: as total_capture's, but None here: the masks' centroid's own height, as
+        the Human3.6M results were measured (total_capture's builder fixes it at 1.1 m since
+        its version 1.2.0, docs/totalcapture.md).
     """
 
     output: str = "pvh"
@@ -39,6 +42,7 @@ class BuildOptions:
     max_missing_centre_fraction: float = 0.2
     crop_m: float = 2.2
     crop_px: int = 64
+    centre_height_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.output not in CONFIGS:

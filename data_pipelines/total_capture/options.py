@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from tcjax import matting
 from tcjax.formats import totalcapture as tc
 from tcjax.protocol import OUTPUTS
@@ -38,6 +40,13 @@ class BuildOptions:
         only a few tenths; the centroid is occupancy-weighted, so faint voxels weigh little.
       search_y_m: heights (world +y, metres; the floor is y = 0) searched for the performer; the
         horizontal search area is derived from the camera ring (``sequence.search_box``).
+      centre_height_m: the height of every volume centre (and crop centre) above the floor,
+        metres; horizontally the centre is the mattes' centroid. 1.1: the 2.4 m cube stands
+        10 cm below the floor and reaches 2.3 m, over a performer of 1.95 m with raised arms.
+        A studio's floor is calibrated, so this height has no error, where the centroid's
+        height depends on the body and its mattes: a performer whose legs the mattes lose
+        gets a centroid 12-20 cm higher on the skeleton than the others' (docs/totalcapture.md).
+        None: the centroid's own height (builds before version 1.2.0).
       matte_width: width in pixels of the working mattes (the height keeps the aspect ratio); the
         PVH samples them and the ``mattes`` output stores them. Never upsampled: images narrower
         than this keep their size. None: the images' own size (the paper's full-resolution
@@ -57,8 +66,8 @@ class BuildOptions:
       align_policy: ``tcjax.formats.totalcapture.align_streams`` policy, 'start' or 'end'.
       chunk_frames: frame sets per PVH batch (bounds memory: mattes of one chunk, never a video).
       crop_m: the crops' side, metres at the depth of the performer centre (found from the
-        mattes, no ground truth; 2.2: a performer of 1.9 m with raised arms around a centre at
-        hip height, as ``extent_m``'s cube, whose face it is).
+        mattes, no ground truth, at ``centre_height_m``; 2.4: ``extent_m``'s cube, whose face
+        it is).
       crop_px: the crops' side in pixels after resizing (64: small enough to train a CPM on a
         CPU; Wei et al.'s CPM reads 368).
       max_missing_centre_fraction: fraction of a sequence's frames that may show no performer
@@ -75,6 +84,7 @@ class BuildOptions:
     search_voxel_m: float = 0.1
     centre_threshold: float = 0.1
     search_y_m: tuple[float, float] = (-0.1, 2.5)
+    centre_height_m: float | None = 1.1
     matte_width: int | None = 240
     matte_source: str = "auto"
     matting_method: str = "colour_distance"
@@ -82,7 +92,7 @@ class BuildOptions:
     align_policy: str = "start"
     chunk_frames: int = 16
     max_missing_centre_fraction: float = 0.2
-    crop_m: float = 2.2
+    crop_m: float = 2.4
     crop_px: int = 64
 
     def __post_init__(self) -> None:
@@ -115,6 +125,9 @@ class BuildOptions:
                     f"got {self.cameras!r}"
                 )
             object.__setattr__(self, "cameras", numbers)
+        if self.centre_height_m is not None and not np.isfinite(self.centre_height_m):
+            raise ValueError(f"centre_height_m: expected None or a height in metres, "
+                             f"got {self.centre_height_m}")
         if not self.crop_m > 0:
             raise ValueError(f"crop_m: expected a positive side in metres, got {self.crop_m}")
         for name in ("grid_size", "matte_width", "chunk_frames", "crop_px"):

@@ -237,9 +237,10 @@ def centres_and_volumes(
     box: tuple[np.ndarray, np.ndarray],
     options: BuildOptions,
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Performer centres (B, 3) float32 m (NaN where no performer is seen) and, for the ``pvh``
-    output, PVH volumes (B, G, G, G) uint8 ×255 around them (None for ``mattes``)."""
-    centres = np.asarray(
+    """Performer centres (B, 3) float32 m (NaN where no performer is seen: horizontally the
+    mattes' centroid, at ``options.centre_height_m`` above the floor unless that is None) and,
+    for the ``pvh`` output, PVH volumes (B, G, G, G) uint8 ×255 around them (None otherwise)."""
+    centres = np.array(
         pvh.find_performer_centre(
             mattes_BxCxhxw,
             rig,
@@ -251,6 +252,8 @@ def centres_and_volumes(
         ),
         np.float32,
     )
+    if options.centre_height_m is not None:  # NaN rows (no performer) stay NaN
+        centres[:, 1] = np.where(np.isnan(centres[:, 1]), np.nan, options.centre_height_m)
     if options.output != "pvh":
         return centres, None
     # Frames without a performer get a volume at the box centre: empty wherever a view sees it.

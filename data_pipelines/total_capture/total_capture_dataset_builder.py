@@ -103,12 +103,15 @@ class Builder(tfds.core.GeneratorBasedBuilder):
       **kwargs: as ``tfds.core.GeneratorBasedBuilder`` (data_dir, config, ...).
     """
 
-    VERSION = tfds.core.Version("1.1.0")
+    VERSION = tfds.core.Version("1.2.0")
     RELEASE_NOTES = {
         "1.0.0": "Initial release: configs pvh and mattes, the paper's splits.",
         "1.1.0": "Any number of cameras (the calibration's); camera subsets as configs "
         "(pvh_cams1357, pvh_cams2468); the paper's sampling (pvh_paper); given mattes as PNG "
         "frames or .npz; the example's camera_numbers.",
+        "1.2.0": "The volume centre's height is fixed above the floor (BuildOptions."
+        "centre_height_m, 1.1 m), where it was the mattes' centroid's, which depends on the "
+        "body and its mattes; crops are 2.4 m, the cube's face.",
     }
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
