@@ -81,10 +81,16 @@ def base_config() -> ml_collections.ConfigDict:
                    dropout_rate=0.5, kernel_init="he_normal",
                    conv_impl="xla"),  # "winograd": CPU's fast path
         rotate=True,                 # random rotation θ ∈ [0, 2π) about the vertical axis
-        # Ours: a random shift of up to this many metres per axis, so that the net finds the
-        # body in the volume instead of trusting the performer centre, whose offset from the
-        # skeleton depends on the body and its mattes (docs/protocol.md). 0: off.
-        shift_m=0.15,
+        # Ours: a random scale in [1 - scale_jitter, 1 + scale_jitter] about the floor below the
+        # centre, so that three training bodies cover the heights of new ones (adult statures
+        # span about ±10 %: 1.6-1.95 m). 0: off.
+        scale_jitter=0.1,
+        # Ours: a random shift of up to this many metres along world x, y, z, for the error of
+        # the performer centre. Its height is fixed above the floor (docs/totalcapture.md), so
+        # vertically there is none; horizontally the mattes' centroid strays 1-2.5 cm (std) from
+        # the skeleton's. A larger shift costs the short demo dearly: it must then learn to find
+        # the body anywhere in the volume (docs/protocol.md). Zeros: off.
+        shift_m=(0.05, 0.0, 0.05),
         train=train_config(optimizer="adam", learning_rate=1e-4),
     ))
     config.imu = ml_collections.ConfigDict(dict(

@@ -29,7 +29,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
                             dropout_rate=0.1, conv_impl="winograd")
     config.lstm.model.update(hidden_size=256)
     # The ConvNet sits near the mean pose for several hundred steps before it learns the
-    # performer's heading, longer with the shift augmentation (experiments/demo.py). Its fold
+    # performer's heading (experiments/demo.py). Its fold
     # runs train half the steps (data.fold_steps), so 3000 here cost what 3 × 2000 did.
     config.pvh.train.update(learning_rate=1e-3, batch_size=16, num_steps=3000,
                             eval_every_steps=250)

@@ -8,15 +8,16 @@ cores (``make demo``).
 Measured (2-core VM, idle; the demo capture of 60 frames per take: 1440 training frames in 24
 takes, 180 validation frames in 3 held-out takes): all 17 runs (the ConvNet, the CPM and the
 three LSTMs cross-fitted over two folds, the fold runs at half the steps) in 5 min 29 s two at
-a time on a fresh clone (tcjax.concurrent_runs; 8.5–9 min one after another); validation MPJPE
-pvh 141.6 mm, lstm_pvh 129.4, lstm_imu 44.7, fusion 55.3, cpm (Tri-CPM) 125.7, lstm_tricpm
-172.2, fusion_tricpm 82.8. The test table is in the README. Without ``:tricpm`` the paper's ten
+a time (tcjax.concurrent_runs; 8.5–9 min one after another); on dataset version 1.2.0 (the
+centre's height fixed above the floor) with the ConvNet's scale augmentation, validation MPJPE
+pvh 103.7 mm, lstm_pvh 104.7, lstm_imu 35.7, fusion 51.0, cpm (Tri-CPM) 127.6, lstm_tricpm
+152.1, fusion_tricpm 61.6. The test table is in the README. Without ``:tricpm`` the paper's ten
 runs alone (the ``crops`` config is then not read).
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
 machine has two cores); the LSTMs and the fusion layer train with the paper's optimiser
-(RMSprop) and rates, the ConvNet with the base config's Adam, He init and shift augmentation at
-a rate raised for the short run (see below).
+(RMSprop) and rates, the ConvNet with the base config's Adam, He init, scale and shift
+augmentations at a rate raised for the short run (see below).
 ``arg`` ``runlocal`` gives a setting that runs every stage for a couple of steps, for tests and
 smoke checks:
 ``--config=experiments/demo.py:runlocal``.
@@ -41,7 +42,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
                             dropout_rate=0.1, conv_impl="winograd")
     # The ConvNet first learns the mean pose, then sits near it until it learns the performer's
     # heading, in a few hundred steps (Adam at 1e-3, He init: about 450; RMSprop, LeCun: 850;
-    # the shift augmentation lengthens it). Batches of 8 cost half of 16 per step here, at the
+    # a shift of 15 cm on every axis, the base config's before dataset 1.2.0, kept it there past
+    # 1000 steps: docs/protocol.md). Batches of 8 cost half of 16 per step here, at the
     # same examples per second, so they buy twice the steps.
     config.lstm.model.update(hidden_size=128)
     config.pvh.train.update(learning_rate=1e-3, batch_size=8, num_steps=1000,

@@ -14,7 +14,7 @@ per action on 17 joints (``tcjax.table2``)::
 ``demo`` (narrow layers and short runs for 2 CPU cores; README, "Human3.6M").
 
 The architecture and optimisers are the paper's as in experiments/paper.py (Table 1's ConvNet
-with the base config's Adam, He init and shift; two LSTM layers of 1024 cells, look-back 5,
+with the base config's Adam and He init, and a shift of up to 15 cm per axis; two LSTM layers of 1024 cells, look-back 5,
 RMSprop at 1e-3). The paper does not say how it validated on Human3.6M, so ours (the same
 protocol as TotalCapture's, docs/protocol.md): whole validation takes of the training subjects,
 never trained on: the second take (sub-action 2) of every action, each action in one subject,
@@ -58,6 +58,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # builder's crops config, Wei et al.'s CPM as the base config's.
     config.cpm.dataset = "human36m/crops"
     config.data.worker_count = 8
+    # Its builder centres each volume on the masks' centroid in all three axes (no fixed height
+    # above the floor, as TotalCapture's has since version 1.2.0), so the ConvNet keeps the
+    # shift of up to 15 cm on every axis it was measured with, and no scale about the floor.
+    config.pvh.update(shift_m=(0.15, 0.15, 0.15), scale_jitter=0.0)
     config.pvh.train.update(batch_size=32, eval_batch_size=256, num_steps=150_000,
                             eval_every_steps=5_000, log_every_steps=100)
     config.lstm.train.update(batch_size=256, eval_batch_size=1024, num_steps=50_000,

@@ -19,8 +19,8 @@ outside the occupied voxels, the paper's sampling none, for 1.17× the build tim
 From the paper: the ConvNet of Table 1 with 50 % dropout after both max-pools and rotation
 augmentation about the vertical axis; two LSTM layers of 1024 cells, look-back 5, RMSprop at 1e-3;
 a 64-unit fusion layer, RMSprop at 1e-4. Not in the paper, so ours: the ConvNet's optimiser and
-learning rate (Adam at 1e-4), its He-normal initialisation, a random shift of up to 15 cm with
-the turn (the performer centre's offset from the skeleton depends on the body; docs/protocol.md),
+learning rate (Adam at 1e-4), its He-normal initialisation, a random scale of ±10 % about the
+floor and a horizontal shift of up to 5 cm with the turn (docs/protocol.md),
 batch sizes, step counts, and the protocol (base_config, tcjax.folds): whole validation takes
 of the training subjects (s1/acting2, s2/freestyle2, s3/walking3), used only to pick the best
 checkpoint; two-fold cross-fitting by take, so the LSTMs and the fusion layer train on

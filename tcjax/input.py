@@ -251,7 +251,8 @@ def matching_rows(index: FrameIndex, other: FrameIndex) -> np.ndarray:
 
 class VolumeRecord(grain.transforms.Map):
     """Example → ``{"volume": (D,D,D) uint8, "targets": (J,3) f32 relative to the centre,
-    "voxel_m": () f32, the voxel edge (volume_extent / D, metres)}``."""
+    "voxel_m": () f32, the voxel edge (volume_extent / D, metres), "floor_y_m": () f32, the
+    floor's height relative to the centre (metres; the world's floor is y = 0)}``."""
 
     def map(self, example: dict[str, Any]) -> dict[str, np.ndarray]:
         centre = np.asarray(example["volume_centre"], np.float32)
@@ -260,6 +261,7 @@ class VolumeRecord(grain.transforms.Map):
             "volume": volume,
             "targets": np.asarray(example["joints"], np.float32) - centre,
             "voxel_m": np.float32(example["volume_extent"]) / np.float32(volume.shape[0]),
+            "floor_y_m": -centre[1],
         }
 
 

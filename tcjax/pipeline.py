@@ -154,9 +154,10 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     """Raises ValueError naming the first config key whose value cannot make sense: sizes and
     counts (batch sizes, steps, intervals, look-back, volume size, cache batch) that are not
     positive integers, batch sizes that the devices of all processes cannot split evenly, an
-    unknown optimiser, a learning rate that is not positive, RMSprop's
-    decay outside [0, 1) or epsilon below 0, a negative ``pvh.shift_m``, an unknown
-    ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or ``data.fold_steps``,
+    unknown optimiser, a learning rate that is not positive, RMSprop's decay outside [0, 1) or
+    epsilon below 0, a ``pvh.shift_m`` that is not three metres >= 0, a ``pvh.scale_jitter``
+    outside [0, 1), an unknown ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or
+    ``data.fold_steps``,
     ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
     least 2, an unknown ``imu.placement`` or ``imu.spine``, a negative ``data.worker_count``,
     an unknown stage, or split names given as one string (the takes that ``data.val_takes``
@@ -195,7 +196,12 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     _expect(config.data.fold_steps in folds.FOLD_STEPS, "data.fold_steps",
             f"one of {folds.FOLD_STEPS}", config.data.fold_steps)
     shift = config.pvh.shift_m
-    _expect(_is_real(shift) and shift >= 0, "pvh.shift_m", "a number of metres >= 0", shift)
+    _expect(isinstance(shift, (tuple, list)) and len(shift) == 3
+            and all(_is_real(v) and v >= 0 for v in shift), "pvh.shift_m",
+            "three numbers of metres >= 0 (world x, y, z)", shift)
+    jitter = config.pvh.scale_jitter
+    _expect(_is_real(jitter) and 0 <= jitter < 1, "pvh.scale_jitter", "a fraction in [0, 1)",
+            jitter)
     for key, value, known in (("kernel_init", config.pvh.model.kernel_init, KERNEL_INITS),
                               ("conv_impl", config.pvh.model.conv_impl, CONV_IMPLS)):
         _expect(value in known, f"pvh.model.{key}", f"one of {tuple(known)}", value)

@@ -406,15 +406,18 @@ def find_performer_centre(
 
 
 def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike,
-                                 shift_3: ArrayLike | None = None) -> jax.Array:
-    """The volume of the world turned by ``theta`` radians about +y through the grid centre, then
+                                 shift_3: ArrayLike | None = None, *, scale: ArrayLike = 1.0,
+                                 pivot_3: ArrayLike | None = None) -> jax.Array:
+    """The volume of the world turned by ``theta`` radians about +y and scaled by ``scale``,
+    both about the point ``pivot_3`` (voxels from the grid centre; default the centre), then
     moved by ``shift_3`` voxels (default none).
 
-    Axes are world x, y, z (``volume[i, j, k]``) with cubic voxels. Output voxel p takes the input,
-    trilinearly, at ``Rᵀ (p − c − s) + c`` with ``R = rotations.vertical_rotation(theta)``, ``c``
-    the grid centre and ``s`` the shift; what comes from outside the grid is 0. A point ``X`` of
-    the scene appears at ``R (X − c) + c + s``: move joints with the same R and s for
-    augmentation. One resampling does both, so a shift costs nothing more than the turn.
+    Axes are world x, y, z (``volume[i, j, k]``) with cubic voxels. With ``A = scale · R``,
+    ``R = rotations.vertical_rotation(theta)``, ``c`` the grid centre, ``o = c + pivot`` and
+    ``s`` the shift, output voxel p takes the input, trilinearly, at ``A⁻¹ (p − o − s) + o``;
+    what comes from outside the grid is 0. A point ``X`` of the scene appears at
+    ``A (X − o) + o + s``: move joints with the same A, pivot and s for augmentation. One
+    resampling does all three, so a scale and a shift cost nothing more than the turn.
     """
     vol = jnp.asarray(volume_DxHxW)
     if vol.ndim != 3:
@@ -424,14 +427,20 @@ def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike,
     theta = jnp.asarray(theta, dtype=vol.dtype)
     if theta.shape != ():
         raise ValueError(f"theta: expected a scalar, got shape {theta.shape}")
+    scale = jnp.asarray(scale, dtype=vol.dtype)
+    if scale.shape != ():
+        raise ValueError(f"scale: expected a scalar, got shape {scale.shape}")
     shift = jnp.zeros(3, vol.dtype) if shift_3 is None else jnp.asarray(shift_3, vol.dtype)
     if shift.shape != (3,):
         raise ValueError(f"shift_3: expected shape (3,), got {shift.shape}")
+    pivot = jnp.zeros(3, vol.dtype) if pivot_3 is None else jnp.asarray(pivot_3, vol.dtype)
+    if pivot.shape != (3,):
+        raise ValueError(f"pivot_3: expected shape (3,), got {pivot.shape}")
     R = vertical_rotation(theta).astype(vol.dtype)
-    c = (jnp.asarray(vol.shape, vol.dtype) - 1) / 2
+    o = (jnp.asarray(vol.shape, vol.dtype) - 1) / 2 + pivot
     idx = jnp.stack(jnp.meshgrid(*[jnp.arange(s, dtype=vol.dtype) for s in vol.shape],
                                  indexing="ij"), axis=-1)
-    src = (idx - c - shift) @ R + c  # row-vector form of Rᵀ (p − c − s)
+    src = (idx - o - shift) @ R / scale + o  # row-vector form of A⁻¹ (p − o − s), R⁻¹ = Rᵀ
     coords = [src[..., a] for a in range(3)]
     return jax.scipy.ndimage.map_coordinates(vol, coords, order=1, mode="constant", cval=0.0)
 
@@ -439,14 +448,18 @@ def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike,
 def rotate_about_vertical(
     volume_BxDxHxW: jax.Array, targets_BxJx3: jax.Array, theta_B: jax.Array, *,
     shift_Bx3_m: jax.Array | None = None, voxel_m_B: jax.Array | None = None,
+    scale_B: jax.Array | None = None, floor_y_m_B: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Turns each volume and its targets together by ``theta`` radians about the vertical (+y),
-    then moves both by ``shift_Bx3_m`` metres (``voxel_m_B``, each volume's voxel edge in metres,
-    converts it to voxels; give both or neither).
+    scales both by ``scale_B`` (default 1) about the point of the floor below the volume centre,
+    then moves both by ``shift_Bx3_m`` metres.
 
-    The volume turns about its grid centre; targets are relative to that centre, so they turn by
-    the same rotation (``tcjax.rotations.vertical_rotation``) about the origin and move by the
-    shift.
+    ``voxel_m_B``, each volume's voxel edge in metres, converts metres to voxels: give it with a
+    shift or a scale. ``floor_y_m_B`` is the floor's height relative to the volume centre
+    (metres; −1.1 for a centre 1.1 m above the floor), required with a scale: a performer made
+    taller or shorter about the floor still stands on it, as a taller or shorter performer
+    would. The turn is about the vertical through the centre, which passes through that point.
+    Targets are relative to the centre, so they take the same turn, scale and shift.
     """
     if volume_BxDxHxW.ndim != 4:
         raise ValueError(f"volume_BxDxHxW: expected shape (B, D, H, W), got {volume_BxDxHxW.shape}")
@@ -455,18 +468,27 @@ def rotate_about_vertical(
         raise ValueError(f"targets_BxJx3: expected shape ({b}, J, 3), got {targets_BxJx3.shape}")
     if theta_B.shape != (b,):
         raise ValueError(f"theta_B: expected shape ({b},), got {theta_B.shape}")
-    if (shift_Bx3_m is None) != (voxel_m_B is None):
-        raise ValueError("shift_Bx3_m, voxel_m_B: give both (a shift in metres and the voxel "
-                         "size that converts it) or neither")
+    if (shift_Bx3_m is not None or scale_B is not None) and voxel_m_B is None:
+        raise ValueError("voxel_m_B: give it with shift_Bx3_m or scale_B (it converts their "
+                         "metres to voxels)")
+    if (scale_B is None) != (floor_y_m_B is None):
+        raise ValueError("scale_B, floor_y_m_B: give both (a scale and the floor it is about) "
+                         "or neither")
+    dtype = volume_BxDxHxW.dtype
     if shift_Bx3_m is None:
-        shift_Bx3_m = jnp.zeros((b, 3), volume_BxDxHxW.dtype)
-        voxel_m_B = jnp.ones((b,), volume_BxDxHxW.dtype)
-    if shift_Bx3_m.shape != (b, 3):
-        raise ValueError(f"shift_Bx3_m: expected shape ({b}, 3), got {shift_Bx3_m.shape}")
-    if voxel_m_B.shape != (b,):
-        raise ValueError(f"voxel_m_B: expected shape ({b},), got {voxel_m_B.shape}")
-    volume = jax.vmap(rotate_volume_about_vertical)(volume_BxDxHxW, theta_B,
-                                                    shift_Bx3_m / voxel_m_B[:, None])
-    R_Bx3x3 = vertical_rotation(theta_B)
-    turned = jnp.einsum("bij,bkj->bki", R_Bx3x3, targets_BxJx3)
-    return volume, turned + shift_Bx3_m[:, None, :]
+        shift_Bx3_m = jnp.zeros((b, 3), dtype)
+    if scale_B is None:
+        scale_B, floor_y_m_B = jnp.ones((b,), dtype), jnp.zeros((b,), dtype)
+    if voxel_m_B is None:
+        voxel_m_B = jnp.ones((b,), dtype)
+    for name, value, shape in (("shift_Bx3_m", shift_Bx3_m, (b, 3)), ("voxel_m_B", voxel_m_B, (b,)),
+                               ("scale_B", scale_B, (b,)), ("floor_y_m_B", floor_y_m_B, (b,))):
+        if value.shape != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {value.shape}")
+    pivot_Bx3_m = jnp.zeros((b, 3), dtype).at[:, 1].set(floor_y_m_B)
+    volume = jax.vmap(rotate_volume_about_vertical)(
+        volume_BxDxHxW, theta_B, shift_Bx3_m / voxel_m_B[:, None], scale=scale_B,
+        pivot_3=pivot_Bx3_m / voxel_m_B[:, None])
+    A_Bx3x3 = vertical_rotation(theta_B) * scale_B[:, None, None]
+    moved = jnp.einsum("bij,bkj->bki", A_Bx3x3, targets_BxJx3 - pivot_Bx3_m[:, None, :])
+    return volume, moved + pivot_Bx3_m[:, None, :] + shift_Bx3_m[:, None, :]

@@ -113,13 +113,18 @@ def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "p
     """The ConvNet from a uint8 volume ``(B, D, D, D)`` to joints ``(B, J, 3)``; ``section`` is
     ``config.pvh``.
 
-    Training augments each volume and its targets together: a turn θ ∈ [0, 2π) about the
-    vertical (``section.rotate``, the paper's) and a shift drawn uniformly from
-    [−``shift_m``, ``shift_m``]³ metres (``section.shift_m``, ours; 0 is off), in one trilinear
-    resampling.
+    Training augments each volume and its targets together, in one trilinear resampling
+    (``tcjax.pvh.rotate_about_vertical``):
+    - a turn θ ∈ [0, 2π) about the vertical (``section.rotate``, the paper's);
+    - a scale drawn uniformly from [1 − ``scale_jitter``, 1 + ``scale_jitter``] about the floor
+      below the centre (``section.scale_jitter``, ours; 0 is off): a taller or shorter performer
+      on the same floor, so that a few training bodies cover the heights of new ones;
+    - a shift drawn uniformly from [−``shift_m``ᵢ, ``shift_m``ᵢ] metres along world x, y, z
+      (``section.shift_m``, ours; zeros are off): robustness to the error of the centre.
     """
+    shift_m = tuple(float(v) for v in section.shift_m)
     key = _key("pvh", section, num_joints, rotate=bool(section.rotate),
-               shift_m=float(section.shift_m))
+               scale_jitter=float(section.scale_jitter), shift_m=shift_m)
 
     def predict(model, batch, dropout_key):
         volume = batch["volume"]
@@ -129,19 +134,21 @@ def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "p
         return _joints(model(volume[..., None], rngs=rngs), num_joints)
 
     def augment(batch, augment_key):
-        turn_key, shift_key = jax.random.split(augment_key)
+        turn_key, scale_key, shift_key = jax.random.split(augment_key, 3)
         b = batch["volume"].shape[0]
         theta_B = (jax.random.uniform(turn_key, (b,), maxval=2.0 * jnp.pi) if key.rotate
                    else jnp.zeros((b,)))
-        shift_Bx3_m = jax.random.uniform(shift_key, (b, 3), minval=-key.shift_m,
-                                         maxval=key.shift_m)
+        scale_B = 1.0 + jax.random.uniform(scale_key, (b,), minval=-key.scale_jitter,
+                                           maxval=key.scale_jitter)
+        reach_3 = jnp.asarray(key.shift_m, jnp.float32)
+        shift_Bx3_m = jax.random.uniform(shift_key, (b, 3), minval=-reach_3, maxval=reach_3)
         volume = batch["volume"].astype(jnp.float32) / 255.0
-        volume, targets = pvh.rotate_about_vertical(volume, batch["targets"], theta_B,
-                                                    shift_Bx3_m=shift_Bx3_m,
-                                                    voxel_m_B=batch["voxel_m"])
+        volume, targets = pvh.rotate_about_vertical(
+            volume, batch["targets"], theta_B, shift_Bx3_m=shift_Bx3_m,
+            voxel_m_B=batch["voxel_m"], scale_B=scale_B, floor_y_m_B=batch["floor_y_m"])
         return {**batch, "volume": volume, "targets": targets}
 
-    augmented = key.rotate or key.shift_m > 0
+    augmented = key.rotate or key.scale_jitter > 0 or any(v > 0 for v in key.shift_m)
     return _task(name, key, models.PVHNet, predict, augment if augmented else None)
 
 

@@ -138,7 +138,8 @@ def test_the_papers_runlocal_steps_every_stage_on_the_pipelines_batches():
         else:
             volume = (b, *(config.pvh.model.volume_size,) * 3)
             batch = {"volume": jax.ShapeDtypeStruct(volume, jnp.uint8),
-                     "voxel_m": jax.ShapeDtypeStruct((b,), jnp.float32)}  # VolumeRecord's
+                     "voxel_m": jax.ShapeDtypeStruct((b,), jnp.float32),  # VolumeRecord's
+                     "floor_y_m": jax.ShapeDtypeStruct((b,), jnp.float32)}
         batch["targets"] = jax.ShapeDtypeStruct((b, 21, 3), jnp.float32)
         state, step_metrics = jax.eval_shape(run.train_step, run.state_shape, batch,
                                              jax.random.key(0))

@@ -256,23 +256,66 @@ def test_a_shift_moves_volume_and_targets_together_in_metres():
                                    atol=1e-6)
         np.testing.assert_allclose(_centroid(np.asarray(moved_volume[b]), extent=extent),
                                    moved_targets[b, 0], atol=0.1 * voxel_m_B[b])
-    with pytest.raises(ValueError, match="give both"):
+    with pytest.raises(ValueError, match="voxel_m_B: give it"):
         pvh.rotate_about_vertical(jnp.asarray(volume), jnp.asarray(targets_Bx1x3),
                                   jnp.asarray(theta), shift_Bx3_m=jnp.asarray(shift_Bx3_m))
 
 
+def test_a_scale_about_the_floor_keeps_the_feet_on_it():
+    # A blob at a joint 1.0 m above the floor and one at a foot 0.05 m above it, in a volume
+    # whose centre is 1.1 m up: scaled by 0.9 about the floor, the joint comes down to 0.9 m,
+    # the foot to 0.045 m, and the volume's blobs move with them.
+    extent = 2.4
+    floor_y = -1.1  # the floor relative to the centre
+    targets_Bx2x3 = np.array([[[0.2, 1.0 + floor_y, 0.1], [0.1, 0.05 + floor_y, -0.1]]] * 2,
+                             np.float32)
+    volumes = np.stack([_blob(t[0], extent=extent) for t in targets_Bx2x3])
+    scale_B = np.array([0.9, 1.1], np.float32)
+    theta = np.array([0.0, 0.7], np.float32)
+    voxel_m_B = np.full(2, extent / VOLUME_SIZE, np.float32)
+    moved_volume, moved_targets = pvh.rotate_about_vertical(
+        jnp.asarray(volumes), jnp.asarray(targets_Bx2x3), jnp.asarray(theta),
+        voxel_m_B=jnp.asarray(voxel_m_B), scale_B=jnp.asarray(scale_B),
+        floor_y_m_B=jnp.full(2, floor_y, jnp.float32))
+    for b in range(2):
+        height_above_floor = np.asarray(moved_targets[b, :, 1]) - floor_y
+        np.testing.assert_allclose(height_above_floor, scale_B[b] * np.array([1.0, 0.05]),
+                                   atol=1e-6)
+        R = np.asarray(rotations.vertical_rotation(theta[b]))
+        horizontal = scale_B[b] * (R @ targets_Bx2x3[b, 0])
+        np.testing.assert_allclose(np.asarray(moved_targets[b, 0])[[0, 2]], horizontal[[0, 2]],
+                                   atol=1e-6)
+        np.testing.assert_allclose(_centroid(np.asarray(moved_volume[b]), extent=extent),
+                                   moved_targets[b, 0], atol=0.15 * voxel_m_B[b])
+    with pytest.raises(ValueError, match="scale_B, floor_y_m_B: give both"):
+        pvh.rotate_about_vertical(jnp.asarray(volumes), jnp.asarray(targets_Bx2x3),
+                                  jnp.asarray(theta), voxel_m_B=jnp.asarray(voxel_m_B),
+                                  scale_B=jnp.asarray(scale_B))
+
+
 def test_the_convnets_augmentation_shifts_within_its_range_and_only_when_asked():
     config = demo.get_config("runlocal")
-    config.pvh.rotate, config.pvh.shift_m = False, 0.1
+    config.pvh.rotate, config.pvh.scale_jitter, config.pvh.shift_m = False, 0.0, (0.1, 0.0, 0.1)
     records = [tcinput.VolumeRecord().map(FakeCapture(num_frames=8)[i]) for i in range(8)]
     batch = {k: jnp.asarray(np.stack([r[k] for r in records])) for k in records[0]}
     augmented = stages.pvh_task(config.pvh, 21).augment(batch, jax.random.key(0))
     offset_Bx21x3 = np.asarray(augmented["targets"] - batch["targets"])
-    # No turn: every joint of a frame moves by the same offset, each axis within ±shift_m.
+    # No turn: every joint of a frame moves by the same offset, each axis within ±shift_m
+    # (none vertically).
     np.testing.assert_allclose(offset_Bx21x3, offset_Bx21x3[:, :1].repeat(21, axis=1), atol=1e-6)
-    assert np.abs(offset_Bx21x3).max() <= 0.1 and np.abs(offset_Bx21x3).max() > 0.02
-    config.pvh.shift_m = 0.0
-    assert stages.pvh_task(config.pvh, 21).augment is None  # neither turn nor shift
+    horizontal = np.abs(offset_Bx21x3[..., [0, 2]])
+    assert horizontal.max() <= 0.1 and horizontal.max() > 0.02
+    np.testing.assert_allclose(offset_Bx21x3[..., 1], 0.0, atol=1e-6)
+    config.pvh.shift_m = (0.0, 0.0, 0.0)
+    assert stages.pvh_task(config.pvh, 21).augment is None  # neither turn, scale nor shift
+    # A scale alone: heights above the floor scale by one factor per frame, in the range.
+    config.pvh.scale_jitter = 0.1
+    augmented = stages.pvh_task(config.pvh, 21).augment(batch, jax.random.key(1))
+    above_floor = np.asarray(batch["targets"][..., 1] - batch["floor_y_m"][:, None])
+    ratio_Bx21 = (np.asarray(augmented["targets"][..., 1] - batch["floor_y_m"][:, None])
+                  / above_floor)
+    np.testing.assert_allclose(ratio_Bx21, ratio_Bx21[:, :1].repeat(21, axis=1), rtol=1e-4)
+    assert np.all(np.abs(ratio_Bx21 - 1) <= 0.1 + 1e-6) and np.abs(ratio_Bx21 - 1).max() > 0.01
 
 
 def test_volume_records_carry_their_voxel_size():
@@ -281,6 +324,8 @@ def test_volume_records_carry_their_voxel_size():
     size = np.shape(example["volume"])[0]
     assert record["voxel_m"] == pytest.approx(float(example["volume_extent"]) / size)
     assert record["voxel_m"].dtype == np.float32
+    # The world's floor is y = 0: relative to the centre it is at minus the centre's height.
+    assert record["floor_y_m"] == pytest.approx(-float(np.asarray(example["volume_centre"])[1]))
 
 
 def test_rotation_checks_shapes():
