@@ -14,8 +14,9 @@ per action on 17 joints (``tcjax.table2``)::
 ``demo`` (narrow layers and short runs for 2 CPU cores; README, "Human3.6M").
 
 The architecture and optimisers are the paper's as in experiments/paper.py (Table 1's ConvNet
-with the base config's Adam and He init, and a shift of up to 15 cm per axis; two LSTM layers of 1024 cells, look-back 5,
-RMSprop at 1e-3). The paper does not say how it validated on Human3.6M, so ours (the same
+with the base config's Adam and He init, and a shift of up to 15 cm per axis; two LSTM layers
+of 1024 cells, look-back 5, RMSprop at 1e-3). The paper does not say how it validated on
+Human3.6M, so ours (the same
 protocol as TotalCapture's, docs/protocol.md): whole validation takes of the training subjects,
 never trained on: the second take (sub-action 2) of every action, each action in one subject,
 the subjects taken in turn (``VALIDATION_TAKES``: 15 of the 150 training takes, 3 per
