@@ -8,17 +8,17 @@ and ankles) and the torso (Spine1, Spine3), under each ``open_radius`` of the de
 
 It reads the test split of the capture's built ``pvh`` config (for the joints, the cameras and
 the take of each frame), decodes every ``--every``-th frame of each test take from the
-capture's videos and mattes it against the camera's clean plate. A PVH multiplies the C views,
+capture's videos and mattes it against the camera's clean plate (the take's own where it has
+one, as the builder reads them: ``tcjax.formats.totalcapture``). A PVH multiplies the C views,
 so a joint inside the mattes in a fraction p of the views survives in about p**C of the frames:
 at p = 0.65 and 8 cameras, 3 %. Measured on the demo's capture (README, "What the demo
-shows"): subject 5's legs at 0.65 with the default opening of 1 pixel, 0.95 without.
+shows"): subject 5's legs at 0.65 with the default opening of 1 pixel, 0.96 without.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import jax
 import numpy as np
 from absl import app, flags
@@ -26,6 +26,7 @@ from absl import app, flags
 from tcjax import input as tcinput
 from tcjax import matting, protocol
 from tcjax.cameras import project
+from tcjax.formats import totalcapture as tc
 from tcjax.skeleton import TOTALCAPTURE_21
 
 _CAPTURE = flags.DEFINE_string("capture", "data/synth", "capture folder (the videos, clean_plates/)")
@@ -34,15 +35,6 @@ _RADII = flags.DEFINE_list("radii", ["1", "0"], "open_radius values of colour_di
 _EVERY = flags.DEFINE_integer("every", 15, "one test frame in this many, per take")
 
 LIMBS = {"legs": ("RightLeg", "LeftLeg", "RightFoot", "LeftFoot"), "torso": ("Spine1", "Spine3")}
-
-
-def _frame(capture: Path, subject: int, take: str, camera: int, frame: int) -> np.ndarray | None:
-    """Frame ``frame`` (0-based) of camera ``camera``'s video of a take, BGR, or None."""
-    video = cv2.VideoCapture(str(capture / f"s{subject}" / take /
-                                 f"TC_S{subject}_{take}_cam{camera}.mp4"))
-    video.set(cv2.CAP_PROP_POS_FRAMES, frame)
-    ok, image = video.read()
-    return image if ok else None
 
 
 def _inside(matte_HxW: np.ndarray, uv_Jx2: np.ndarray, joints: tuple[int, ...]) -> list[bool]:
@@ -57,32 +49,31 @@ def _inside(matte_HxW: np.ndarray, uv_Jx2: np.ndarray, joints: tuple[int, ...]) 
 
 def main(argv):
     del argv
-    capture = Path(_CAPTURE.value)
+    index = tc.index_capture(Path(_CAPTURE.value))
     radii = [int(r) for r in _RADII.value]
     limbs = {name: tuple(TOTALCAPTURE_21.indices(names)) for name, names in LIMBS.items()}
     source = tcinput.open_source("total_capture/pvh", "test", _DATA_DIR.value)
     hits: dict[tuple[int, int, str], list[bool]] = {}
-    plates: dict[int, np.ndarray] = {}
+    plates: dict[Path, np.ndarray] = {}  # each plate read once
     for i in range(len(source)):
         example = source[i]
-        if int(example["frame"]) % _EVERY.value:
+        frame = int(example["frame"])
+        if frame % _EVERY.value:
             continue
-        subject, take = int(example["subject"]), tcinput.take_name(example).split("/")[-1]
+        entry = index.get(int(example["subject"]), tcinput.take_name(example))
         cameras = protocol.cameras_from_example(example)
         numbers = [int(k) for k in np.asarray(example["camera_numbers"])]
         for c, number in enumerate(numbers):
-            image = _frame(capture, subject, take, number, int(example["frame"]))
-            if image is None:
-                raise ValueError(f"{capture}/s{subject}/{take}: camera {number} has no frame "
-                                 f"{int(example['frame'])}")
-            if number not in plates:
-                plates[number] = cv2.imread(str(capture / "clean_plates" / f"cam{number}.png"))
+            image = tc.read_video(entry.video(number), frame, frame + 1)[0]
+            plate_path = entry.clean_plates[number]
+            if plate_path not in plates:
+                plates[plate_path] = tc.read_clean_plate(plate_path)
             uv_Jx2 = np.asarray(project(jax.tree.map(lambda a, c=c: a[c], cameras),
                                         np.asarray(example["joints"]))[0])
             for radius in radii:
-                matte = matting.soft_matte(image, plates[number], open_radius=radius)
+                matte = matting.soft_matte(image, plates[plate_path], open_radius=radius)
                 for name, joints in limbs.items():
-                    hits.setdefault((subject, radius, name), []).extend(
+                    hits.setdefault((entry.subject, radius, name), []).extend(
                         _inside(matte, uv_Jx2, joints))
     for (subject, radius, name), inside in sorted(hits.items()):
         print(f"s{subject} open_radius={radius} {name}: {np.mean(inside):.3f} inside the matte "
