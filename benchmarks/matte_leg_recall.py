@@ -1,10 +1,14 @@
-"""Whether the mattes keep each subject's limbs: per subject, the fraction of (frame, camera,
-joint) where the matte at the ground-truth joint's projection exceeds 0.5, for the legs (knees
-and ankles) and the torso (Spine1, Spine3), under each ``open_radius`` of the default
-``colour_distance`` matting.
+"""Whether the mattes keep each subject's limbs and nothing else: per subject, the fraction of
+(frame, camera, joint) where the matte at the ground-truth joint's projection exceeds 0.5, for
+the legs (knees and ankles) and the torso (Spine1, Spine3), and the fraction of the image that
+is false foreground (matte > 0.05 further than 20 pixels from every joint's projection), under
+each variant of the default ``colour_distance`` matting.
 
     python -m benchmarks.matte_leg_recall [--capture data/synth] [--data_dir data/tfds/synth]
-        [--radii 1,0] [--every 15]
+        [--variants default "open_radius=1 min_blob_fraction=0"] [--every 15]
+
+A variant is ``default`` or space-separated ``name=value`` parameters of
+``tcjax.matting.ColourDistanceParams``; the second above is dataset 1.2.0's matting.
 
 It reads the test split of the capture's built ``pvh`` config (for the joints, the cameras and
 the take of each frame), decodes every ``--every``-th frame of each test take from the
@@ -12,11 +16,13 @@ capture's videos and mattes it against the camera's clean plate (the take's own 
 one, as the builder reads them: ``tcjax.formats.totalcapture``). A PVH multiplies the C views,
 so a joint inside the mattes in a fraction p of the views survives in about p**C of the frames:
 at p = 0.65 and 8 cameras, 3 %. Measured on the demo's capture (README, "What the demo
-shows"): subject 5's legs at 0.65 with the default opening of 1 pixel, 0.96 without.
+shows"): subject 5's legs at 0.65 with 1.2.0's opening of 1 pixel, 0.92 with the size
+filter that replaced it in 1.3.0, and false foreground 4.3 ‰ against 3.3 ‰.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -29,9 +35,12 @@ from tcjax.cameras import project
 from tcjax.formats import totalcapture as tc
 from tcjax.skeleton import TOTALCAPTURE_21
 
-_CAPTURE = flags.DEFINE_string("capture", "data/synth", "capture folder (the videos, clean_plates/)")
+_CAPTURE = flags.DEFINE_string("capture", "data/synth",
+                               "capture folder (the videos, clean_plates/)")
 _DATA_DIR = flags.DEFINE_string("data_dir", "data/tfds/synth", "tfds folder of its built configs")
-_RADII = flags.DEFINE_list("radii", ["1", "0"], "open_radius values of colour_distance to compare")
+_VARIANTS = flags.DEFINE_multi_string(
+    "variants", ["default", "open_radius=1 min_blob_fraction=0"],
+    "matting variants to compare: 'default' or space-separated name=value parameters")
 _EVERY = flags.DEFINE_integer("every", 15, "one test frame in this many, per take")
 
 LIMBS = {"legs": ("RightLeg", "LeftLeg", "RightFoot", "LeftFoot"), "torso": ("Spine1", "Spine3")}
@@ -47,13 +56,43 @@ def _inside(matte_HxW: np.ndarray, uv_Jx2: np.ndarray, joints: tuple[int, ...]) 
     return out
 
 
+FALSE_RADIUS_PX = 20
+"""Pixels further than this from every joint's projection count as background."""
+
+
+def parse_variant(text: str) -> dict[str, object]:
+    """``'default'`` → {}; ``'open_radius=1 min_blob_fraction=0'`` → those parameters, each of
+    its field's type in ``matting.ColourDistanceParams``."""
+    if text.strip() == "default":
+        return {}
+    types = {f.name: type(f.default) for f in dataclasses.fields(matting.ColourDistanceParams)}
+    params: dict[str, object] = {}
+    for item in text.split():
+        name, sep, value = item.partition("=")
+        if not sep or name not in types:
+            raise ValueError(f"--variants: expected 'default' or name=value items naming "
+                             f"fields of ColourDistanceParams, got {item!r} in {text!r}")
+        params[name] = value.lower() == "true" if types[name] is bool else types[name](value)
+    return params
+
+
+def _false_fraction(matte_HxW: np.ndarray, uv_Jx2: np.ndarray) -> float:
+    """Fraction of the image with matte > 0.05 further than FALSE_RADIUS_PX from every joint."""
+    rows, cols = np.mgrid[:matte_HxW.shape[0], :matte_HxW.shape[1]]
+    near = np.zeros(matte_HxW.shape, bool)
+    for u, v in uv_Jx2:
+        near |= (cols - u) ** 2 + (rows - v) ** 2 < FALSE_RADIUS_PX ** 2
+    return float(np.mean((matte_HxW > 0.05) & ~near))
+
+
 def main(argv):
     del argv
     index = tc.index_capture(Path(_CAPTURE.value))
-    radii = [int(r) for r in _RADII.value]
+    variants = {text: parse_variant(text) for text in _VARIANTS.value}
     limbs = {name: tuple(TOTALCAPTURE_21.indices(names)) for name, names in LIMBS.items()}
     source = tcinput.open_source("total_capture/pvh", "test", _DATA_DIR.value)
-    hits: dict[tuple[int, int, str], list[bool]] = {}
+    hits: dict[tuple[int, str, str], list[bool]] = {}
+    false: dict[tuple[int, str], list[float]] = {}
     plates: dict[Path, np.ndarray] = {}  # each plate read once
     for i in range(len(source)):
         example = source[i]
@@ -70,14 +109,18 @@ def main(argv):
                 plates[plate_path] = tc.read_clean_plate(plate_path)
             uv_Jx2 = np.asarray(project(jax.tree.map(lambda a, c=c: a[c], cameras),
                                         np.asarray(example["joints"]))[0])
-            for radius in radii:
-                matte = matting.soft_matte(image, plates[plate_path], open_radius=radius)
+            for text, params in variants.items():
+                matte = matting.soft_matte(image, plates[plate_path], **params)
                 for name, joints in limbs.items():
-                    hits.setdefault((entry.subject, radius, name), []).extend(
+                    hits.setdefault((entry.subject, text, name), []).extend(
                         _inside(matte, uv_Jx2, joints))
-    for (subject, radius, name), inside in sorted(hits.items()):
-        print(f"s{subject} open_radius={radius} {name}: {np.mean(inside):.3f} inside the matte "
+                false.setdefault((entry.subject, text), []).append(_false_fraction(matte, uv_Jx2))
+    for (subject, text, name), inside in sorted(hits.items()):
+        print(f"s{subject} [{text}] {name}: {np.mean(inside):.3f} inside the matte "
               f"({len(inside)} joint views)")
+    for (subject, text), fractions in sorted(false.items()):
+        print(f"s{subject} [{text}] false foreground: {1e3 * np.mean(fractions):.2f} ‰ of the "
+              f"image ({len(fractions)} views)")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ camera's clean plate (the empty scene). Two methods, chosen by name in the confi
 - ``'colour_distance'``: a per-pixel distance in normalised chromaticity plus log luminance,
   after dividing out the frame's global brightness change. A shadow or a lighting drift changes
   luminance but hardly chromaticity, so luminance changes up to ``luma_tolerance`` are forgiven;
-  the distance goes through a sigmoid, then grey-level morphology and a Gaussian blur.
+  the distance goes through a sigmoid; regions too small to be a body part are dropped, then
+  grey-level morphology and a Gaussian blur.
 - ``'mog2'``: OpenCV's Gaussian-mixture subtractor seeded once with the plate and then applied with
   a learning rate of 0, so that every frame is judged against the plate alone (pure, deterministic,
   order-independent). Its hard mask, with shadows as background, is softened by a Gaussian blur.
@@ -55,8 +56,18 @@ class ColourDistanceParams:
         about a pixel at edges found by chroma alone (0.99 → 0.92 on uncompressed frames).
       gain_compensation: divide out the frame's global brightness change (median luminance ratio
         to the plate; the performer covers a minority of pixels, so the median is the background's).
-      open_radius, close_radius: radii (pixels, 0: none) of the grey-level opening (removes specks)
-        and closing (fills pinholes) applied to the matte.
+      min_blob_fraction: connected regions of the matte's non-zero pixels (8-connected) smaller
+        than this fraction of the image are removed (0: none), before the morphology. It removes
+        the specks that sensor and codec noise leave beyond the noise floor, as an opening does,
+        but by size rather than shape, so a limb a pixel or two wide that joins the body stays.
+        0.0015: 49 pixels at 240×136, 3110 at 1920×1080. Measured on the demo's capture
+        (``python -m benchmarks.matte_leg_recall``), against the opening of radius 1 it replaces:
+        legs inside the mattes 0.92–1.0 per subject (0.65–0.98 with the opening; the subject
+        whose trousers share the floor's colours is the low one), and fewer false pixels
+        (3.3 ‰ of the image further than 20 px from every joint, against 4.3 ‰).
+      open_radius, close_radius: radii (pixels, 0: none) of the grey-level opening (removes specks
+        narrower than its disk, and limbs as narrow with them) and closing (fills pinholes)
+        applied to the matte.
       smooth_sigma: Gaussian blur of the matte, pixels (0: none): averages the per-pixel decisions,
         suppressing sensor and compression noise and softening the edges.
     """
@@ -70,7 +81,8 @@ class ColourDistanceParams:
     dark_floor: float = 10.0
     chroma_erode_radius: int = 1
     gain_compensation: bool = True
-    open_radius: int = 1
+    min_blob_fraction: float = 0.0015
+    open_radius: int = 0
     close_radius: int = 2
     smooth_sigma: float = 1.0
 
@@ -128,6 +140,19 @@ def _morphology(mask_HxW: np.ndarray, open_radius: int, close_radius: int) -> np
     return mask_HxW
 
 
+def _drop_small_blobs(matte_HxW: np.ndarray, min_fraction: float) -> np.ndarray:
+    """The matte with its 8-connected regions of non-zero pixels smaller than ``min_fraction``
+    of the image set to 0."""
+    if min_fraction <= 0:
+        return matte_HxW
+    min_area = int(np.ceil(min_fraction * matte_HxW.size))
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+        (matte_HxW > 0).astype(np.uint8), connectivity=8)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_area
+    keep[0] = False  # label 0 is the zero pixels
+    return matte_HxW * keep[labels]
+
+
 def _luma(images_x3: np.ndarray) -> np.ndarray:
     return images_x3 @ _LUMA_BGR
 
@@ -183,7 +208,8 @@ def _colour_distance(frames: np.ndarray, plate: np.ndarray, p: ColourDistancePar
         distance = cv2.magnitude(d_chroma, d_luma)
         z = (distance - np.float32(p.threshold)) * np.float32(-1 / p.softness)
         sigmoid = 1 / (1 + cv2.exp(z))
-        matte = np.maximum((sigmoid - s0) * (1 / (1 - s0)), 0)
+        matte = _drop_small_blobs(np.maximum((sigmoid - s0) * (1 / (1 - s0)), 0),
+                                  p.min_blob_fraction)
         out[t] = _gaussian(_morphology(matte, p.open_radius, p.close_radius), p.smooth_sigma)
     return np.clip(out, 0, 1, out=out)
 
@@ -237,6 +263,11 @@ def _make_params(method: str, params: Mapping[str, Any]) -> Any:
     for name in positive:
         if name in fields and not getattr(out, name) > 0:
             raise ValueError(f"{name}: expected a positive number, got {getattr(out, name)!r}")
+    if method == "colour_distance" and not out.min_blob_fraction < 1:
+        raise ValueError(
+            f"min_blob_fraction: expected a fraction of the image below 1, got "
+            f"{out.min_blob_fraction!r}"
+        )
     if method == "colour_distance" and not out.noise_floor < out.threshold:
         raise ValueError(
             f"noise_floor: expected below threshold ({out.threshold!r}), got {out.noise_floor!r}"

@@ -144,6 +144,31 @@ def test_background_noise_gives_exact_zeros():
     assert iou(floored, truth) > iou(unfloored, truth) - 0.03
 
 
+def test_small_blobs_go_and_thin_limbs_that_join_the_body_stay():
+    # Specks (noise beyond the noise floor) are dropped by their size; a limb two pixels wide is
+    # kept because it joins the body. An opening of radius 1 (the default before the size
+    # filter) drops the limb too.
+    plate = textured_plate()
+    frame = plate.copy()
+    cloth = np.array([150, 60, 40], np.uint8)
+    cv2.ellipse(frame, (80, 60), (14, 26), 0, 0, 360, cloth.tolist(), -1)
+    frame[86:118, 79:81] = cloth  # a leg 2 pixels wide hanging from the torso, 32 pixels long
+    specks = [(20, 20), (100, 30), (30, 130), (105, 140)]
+    for r, c in specks:
+        frame[r:r + 4, c:c + 4] = cloth
+    default = matting.soft_matte(frame, plate)
+    assert default[88:101, 80].min() > 0.4  # its lower end fades where the wall's colour is near
+    for r, c in specks:
+        assert default[r - 2:r + 6, c - 2:c + 6].max() == 0, (r, c)
+    opened = matting.soft_matte(frame, plate, open_radius=1, min_blob_fraction=0.0)
+    assert opened[92:114, 80].max() < 0.1
+    kept = matting.soft_matte(frame, plate, min_blob_fraction=0.0)
+    assert all(kept[r:r + 4, c:c + 4].max() > 0.25 for r, c in specks)
+    # The limit is a fraction of the image: a blob of 16 pixels stays under a limit of 12.
+    lower = matting.soft_matte(frame, plate, min_blob_fraction=12 / (H * W))
+    assert lower[20:24, 20:24].max() > 0.25
+
+
 def test_params_change_the_result():
     plate = textured_plate()
     frame, _ = render(plate, seed=4)
@@ -173,6 +198,10 @@ def test_errors_name_the_argument():
         matting.soft_matte(frame, plate, softness=0.0)
     with pytest.raises(ValueError, match=r"noise_floor: expected below threshold \(1.0\)"):
         matting.soft_matte(frame, plate, noise_floor=1.0)
+    with pytest.raises(ValueError, match="min_blob_fraction: expected a fraction of the image"):
+        matting.soft_matte(frame, plate, min_blob_fraction=1.0)
+    with pytest.raises(ValueError, match="min_blob_fraction: expected a non-negative number"):
+        matting.soft_matte(frame, plate, min_blob_fraction=-0.1)
     with pytest.raises(ValueError, match="open_radius: expected a non-negative integer"):
         matting.soft_matte(frame, plate, "mog2", open_radius=1.5)
     with pytest.raises(ValueError, match="detect_shadows: expected a bool"):

@@ -103,7 +103,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
       **kwargs: as ``tfds.core.GeneratorBasedBuilder`` (data_dir, config, ...).
     """
 
-    VERSION = tfds.core.Version("1.2.0")
+    VERSION = tfds.core.Version("1.3.0")
     RELEASE_NOTES = {
         "1.0.0": "Initial release: configs pvh and mattes, the paper's splits.",
         "1.1.0": "Any number of cameras (the calibration's); camera subsets as configs "
@@ -112,6 +112,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         "1.2.0": "The volume centre's height is fixed above the floor (BuildOptions."
         "centre_height_m, 1.1 m), where it was the mattes' centroid's, which depends on the "
         "body and its mattes; crops are 2.4 m, the cube's face.",
+        "1.3.0": "Clean-plate mattes drop specks by their size (tcjax.matting's "
+        "min_blob_fraction) where an opening of 1 pixel dropped them by their shape, and with "
+        "them limbs a pixel or two wide: legs inside the mattes 0.92-1.0 per subject, where "
+        "0.65-0.98.",
     }
     MANUAL_DOWNLOAD_INSTRUCTIONS = MANUAL_DOWNLOAD_INSTRUCTIONS
     BUILDER_CONFIGS = [
