@@ -91,6 +91,12 @@ def base_config() -> ml_collections.ConfigDict:
         # the skeleton's. A larger shift costs the short demo dearly: it must then learn to find
         # the body anywhere in the volume (docs/protocol.md). Zeros: off.
         shift_m=(0.05, 0.0, 0.05),
+        # Ours, off in the paper's: turn each volume by its torso's principal horizontal axis
+        # before the ConvNet and its joints back after (tcjax.stages.pvh_task), so that a small
+        # capture need not teach it every heading. heading_band_m: the heights, metres above
+        # the volume centre, whose occupancy gives the axis (0.85-1.5 m above the floor).
+        canonical_heading=False,
+        heading_band_m=(-0.25, 0.4),
         train=train_config(optimizer="adam", learning_rate=1e-4),
     ))
     config.imu = ml_collections.ConfigDict(dict(

@@ -27,6 +27,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # ConvNet's rate (1e-3) and dropout (0.1) hold here too (see experiments/demo.py).
     config.pvh.model.update(conv_features=(12, 24, 24, 24), fc_features=(256, 256),
                             dropout_rate=0.1, conv_impl="winograd")
+    config.pvh.canonical_heading = True  # as the demo's (experiments/demo.py)
     config.lstm.model.update(hidden_size=256)
     # The ConvNet sits near the mean pose for several hundred steps before it learns the
     # performer's heading (experiments/demo.py). Its fold

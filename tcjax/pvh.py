@@ -445,6 +445,46 @@ def rotate_volume_about_vertical(volume_DxHxW: ArrayLike, theta: ArrayLike,
     return jax.scipy.ndimage.map_coordinates(vol, coords, order=1, mode="constant", cval=0.0)
 
 
+def principal_heading(volume_BxDxHxW: jax.Array, voxel_m_B: jax.Array,
+                      band_m: tuple[float, float] = (-0.25, 0.4)) -> jax.Array:
+    """The turn ``theta_B`` (radians, in (−π/2, π/2]) about the vertical that brings each
+    volume's principal horizontal axis onto world x: the axis of largest spread, in x and z,
+    of the occupancy of the voxels between heights ``band_m`` (metres above the volume centre).
+
+    Axes are world x, y, z as in :func:`rotate_volume_about_vertical`, whose turn by
+    ``theta_B`` does it. The band's default, 0.85-1.5 m above a floor 1.1 m below the centre,
+    holds a standing adult's torso (and the arms beside it), whose widest horizontal axis is
+    the lateral one, so after the turn the performer faces ±z. Heading is told only modulo π:
+    front and back look alike to second moments. The turn follows the volume: a volume turned
+    by α has a heading α larger (mod π) up to the resampling. An empty band gives 0.
+    """
+    if volume_BxDxHxW.ndim != 4:
+        raise ValueError(f"volume_BxDxHxW: expected shape (B, D, H, W), got {volume_BxDxHxW.shape}")
+    b, d, h, w = volume_BxDxHxW.shape
+    if voxel_m_B.shape != (b,):
+        raise ValueError(f"voxel_m_B: expected shape ({b},), got {voxel_m_B.shape}")
+    lo, hi = (float(v) for v in band_m)
+    if not lo < hi:
+        raise ValueError(f"band_m: expected (low, high) metres with low < high, got {band_m}")
+    vol = lax.stop_gradient(volume_BxDxHxW.astype(jnp.float32))
+    centred = [jnp.arange(n, dtype=jnp.float32) - (n - 1) / 2 for n in (d, h, w)]
+    y_BxH_m = centred[1][None, :] * voxel_m_B[:, None].astype(jnp.float32)
+    in_band = ((y_BxH_m >= lo) & (y_BxH_m <= hi)).astype(jnp.float32)
+    weight = vol * in_band[:, None, :, None]
+    # Moments of the band seen from above: sum over heights, then over x and z.
+    plan_BxDxW = weight.sum(axis=2)
+    x, z = centred[0][None, :, None], centred[2][None, None, :]
+    mass = plan_BxDxW.sum(axis=(1, 2)) + 1e-6
+
+    def mean(f):
+        return (plan_BxDxW * f).sum(axis=(1, 2)) / mass
+
+    mx, mz = mean(x), mean(z)
+    dx, dz = x - mx[:, None, None], z - mz[:, None, None]
+    sxx, szz, sxz = mean(dx * dx), mean(dz * dz), mean(dx * dz)
+    return 0.5 * jnp.arctan2(2.0 * sxz, sxx - szz)
+
+
 def rotate_about_vertical(
     volume_BxDxHxW: jax.Array, targets_BxJx3: jax.Array, theta_B: jax.Array, *,
     shift_Bx3_m: jax.Array | None = None, voxel_m_B: jax.Array | None = None,

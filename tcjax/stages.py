@@ -36,6 +36,7 @@ import optax
 from flax import nnx
 
 from tcjax import heatmaps, models, pvh, tricpm
+from tcjax.rotations import vertical_rotation
 from tcjax.trainer import Batch, PredictFn, Task
 
 
@@ -121,17 +122,33 @@ def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "p
       on the same floor, so that a few training bodies cover the heights of new ones;
     - a shift drawn uniformly from [−``shift_m``ᵢ, ``shift_m``ᵢ] metres along world x, y, z
       (``section.shift_m``, ours; zeros are off): robustness to the error of the centre.
+
+    With ``section.canonical_heading`` (ours; off is the paper's) every prediction, in training
+    and after, first turns the volume by its torso's principal heading
+    (``tcjax.pvh.principal_heading`` over ``section.heading_band_m``), so the ConvNet sees each
+    performer facing ±z, and turns its joints back: it learns the pose and which way is front,
+    not every heading. The turn augmentation then changes little but the resampling.
     """
     shift_m = tuple(float(v) for v in section.shift_m)
+    canonical = bool(section.canonical_heading)
+    band_m = tuple(float(v) for v in section.heading_band_m)
     key = _key("pvh", section, num_joints, rotate=bool(section.rotate),
-               scale_jitter=float(section.scale_jitter), shift_m=shift_m)
+               scale_jitter=float(section.scale_jitter), shift_m=shift_m,
+               canonical_heading=canonical, heading_band_m=band_m if canonical else None)
 
     def predict(model, batch, dropout_key):
         volume = batch["volume"]
         if volume.dtype == jnp.uint8:
             volume = volume.astype(jnp.float32) / 255.0
         rngs = None if dropout_key is None else nnx.Rngs(dropout=dropout_key)
-        return _joints(model(volume[..., None], rngs=rngs), num_joints)
+        if not canonical:
+            return _joints(model(volume[..., None], rngs=rngs), num_joints)
+        theta_B = pvh.principal_heading(volume, batch["voxel_m"], band_m)
+        facing = jax.vmap(pvh.rotate_volume_about_vertical)(volume, theta_B)
+        joints = _joints(model(facing[..., None], rngs=rngs), num_joints)
+        # The net's joints are in the turned frame: X_turned = R X, so X = Rᵀ X_turned.
+        R_Bx3x3 = vertical_rotation(theta_B).astype(joints.dtype)
+        return jnp.einsum("bji,bkj->bki", R_Bx3x3, joints)
 
     def augment(batch, augment_key):
         turn_key, scale_key, shift_key = jax.random.split(augment_key, 3)

@@ -318,6 +318,73 @@ def test_the_convnets_augmentation_shifts_within_its_range_and_only_when_asked()
     assert np.all(np.abs(ratio_Bx21 - 1) <= 0.1 + 1e-6) and np.abs(ratio_Bx21 - 1).max() > 0.01
 
 
+def _slab(angle: float, size: int = 30, rows: tuple[int, int] = (12, 20), long: float = 7.0,
+          short: float = 2.5) -> np.ndarray:
+    """A volume (D, H, W) holding a horizontal ellipse (semi-axes ``long`` and ``short`` voxels)
+    whose long axis is at ``angle`` from world x towards z, in height rows ``rows``."""
+    c = (size - 1) / 2
+    x, y, z = np.meshgrid(*[np.arange(size) - c] * 3, indexing="ij")
+    along = x * np.cos(angle) + z * np.sin(angle)
+    across = -x * np.sin(angle) + z * np.cos(angle)
+    inside = (along / long) ** 2 + (across / short) ** 2 <= 1
+    height = (y + c >= rows[0]) & (y + c < rows[1])
+    return (inside & height).astype(np.float32)
+
+
+def test_principal_heading_finds_the_torsos_axis_and_follows_a_turn():
+    voxel_B = jnp.full((1,), 0.08)
+    for angle in (0.0, 0.4, -1.1, 1.5):
+        theta = float(pvh.principal_heading(jnp.asarray(_slab(angle))[None], voxel_B)[0])
+        # Defined modulo π, in (−π/2, π/2].
+        assert -np.pi / 2 < theta <= np.pi / 2
+        assert abs(np.angle(np.exp(2j * (theta - angle)))) / 2 < 0.03, (angle, theta)
+        turned = pvh.rotate_volume_about_vertical(_slab(angle), theta)
+        assert abs(float(pvh.principal_heading(turned[None], voxel_B)[0])) < 0.03
+    # Only the band counts: legs spread front to back below it (rows 0-8: more than 0.25 m
+    # below the centre at 8 cm voxels) leave the torso's axis as it was.
+    torso, legs = _slab(0.4), _slab(np.pi / 2, rows=(0, 8), long=12.0, short=2.0)
+    theta = float(pvh.principal_heading(jnp.asarray(torso + legs)[None], voxel_B)[0])
+    assert abs(theta - 0.4) < 0.03
+    whole = float(pvh.principal_heading(jnp.asarray(torso + legs)[None], voxel_B,
+                                        band_m=(-2.0, 2.0))[0])
+    assert abs(whole - 0.4) > 0.3  # with every height, the legs win
+    empty = pvh.principal_heading(jnp.asarray(legs)[None], voxel_B)
+    assert float(empty[0]) == 0.0
+    with pytest.raises(ValueError, match="band_m: expected"):
+        pvh.principal_heading(jnp.asarray(torso)[None], voxel_B, band_m=(0.4, -0.25))
+    with pytest.raises(ValueError, match=r"voxel_m_B: expected shape \(1,\)"):
+        pvh.principal_heading(jnp.asarray(torso)[None], jnp.full((2,), 0.08))
+
+
+def test_a_canonical_heading_shows_the_net_a_turned_volume_and_turns_its_joints_back():
+    config = demo.get_config("runlocal")
+    config.pvh.canonical_heading = True
+    task = stages.pvh_task(config.pvh, 2)
+    seen = []
+    fixed_joints = jnp.asarray([[[1.0, 0.0, 0.0], [0.0, 0.5, 0.0]]])  # (1, J=2, 3), the net's
+
+    def net(volume_BxDxHxWx1, rngs=None):
+        seen.append(volume_BxDxHxWx1[..., 0])
+        return jnp.repeat(fixed_joints, volume_BxDxHxWx1.shape[0], axis=0)
+
+    angle = 0.7
+    batch = {"volume": jnp.asarray(_slab(angle) * 255, jnp.uint8)[None],
+             "voxel_m": jnp.full((1,), 0.08)}
+    joints = np.asarray(task.predict(net, batch, None))
+    # The net saw the slab turned onto x ...
+    assert abs(float(pvh.principal_heading(seen[0], batch["voxel_m"])[0])) < 0.03
+    # ... and its joints come back turned the other way, into the volume's frame: its x axis
+    # onto the slab's long axis, heights unchanged.
+    np.testing.assert_allclose(joints[0, 0], [np.cos(angle), 0.0, np.sin(angle)], atol=0.03)
+    np.testing.assert_allclose(joints[0, 1], [0.0, 0.5, 0.0], atol=1e-6)
+    # Off (the paper's), the net sees the volume as it is and its joints are returned as they are.
+    config.pvh.canonical_heading = False
+    seen.clear()
+    plain = np.asarray(stages.pvh_task(config.pvh, 2).predict(net, batch, None))
+    np.testing.assert_allclose(seen[0], batch["volume"] / 255.0, atol=1e-6)
+    np.testing.assert_allclose(plain, fixed_joints)
+
+
 def test_volume_records_carry_their_voxel_size():
     example = FakeCapture(num_frames=2)[0]
     record = tcinput.VolumeRecord().map(example)
