@@ -157,8 +157,8 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     unknown optimiser, a learning rate that is not positive, RMSprop's decay outside [0, 1) or
     epsilon below 0, a ``pvh.shift_m`` that is not three metres >= 0, a ``pvh.scale_jitter``
     outside [0, 1), a ``pvh.canonical_heading`` that is not a bool or a ``pvh.heading_band_m``
-    that is not (low, high) metres, an unknown ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or
-    ``data.fold_steps``,
+    that is not (low, high) metres, an unknown ``pvh.model.kernel_init`` or ``conv_impl``,
+    ``data.val_rule`` or ``data.fold_steps``,
     ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
     least 2, an unknown ``imu.placement`` or ``imu.spine``, a negative ``data.worker_count``,
     an unknown stage, or split names given as one string (the takes that ``data.val_takes``
