@@ -46,9 +46,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # 1000 steps: docs/protocol.md). Batches of 8 cost half of 16 per step here, at the
     # same examples per second, so they buy twice the steps.
     # With its 24 short training takes, the ConvNet fails most where it must tell the heading
-    # from the volume alone (the median heading error of the test frames was 38°): turning each
-    # volume onto its torso's axis first (pvh.canonical_heading, ours) leaves it front and back
-    # to tell, and took unseen subjects from 114.7 mm to 91.0 (docs/protocol.md).
+    # from the volume alone (median heading error of the test frames 38°). Turning each volume
+    # onto its torso's axis first (pvh.canonical_heading, ours) leaves it front and back to
+    # tell: the ConvNet alone on unseen subjects, 115.8 mm without, 91.0 with (80.6 under
+    # seed 1; dataset 1.3.0, docs/protocol.md).
     config.pvh.canonical_heading = True
     config.lstm.model.update(hidden_size=128)
     config.pvh.train.update(learning_rate=1e-3, batch_size=8, num_steps=1000,
