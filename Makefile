@@ -47,15 +47,17 @@ synth dataset train train-multiprocess sweep eval demo demo-h36m cameras view: \
 
 # Two layers: the runtime (what the pipeline and `make demo` need, no TensorFlow) and, on top, the
 # dev extra (test harness, scipy oracle, TensorFlow for tfds.load). Both reinstall when the
-# dependency list or the pinned versions change.
+# dependency list or the pinned versions change. --no-compile leaves the bytecode to the first
+# import, which compiles only the modules it loads: the runtime installs in 20 s instead of 44
+# (2-core VM, a fresh venv), and the first import costs 1.5 s more.
 $(RUN_STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e .
+	$(PY) -m pip install -q --no-compile -c constraints.txt -e .
 	touch $@
 
 $(STAMP): $(RUN_STAMP)
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q --no-compile -c constraints.txt -e '.[dev]'
 	touch $@
 
 test: $(STAMP)
