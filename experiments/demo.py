@@ -63,10 +63,6 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # Tri-CPM (make demo; config.stages' "tricpm") on the crops config.
     config.cpm.dataset = "total_capture/crops"
     use_demo_cpm(config)
-    # The CPM is the demo's largest stage (its three runs about 5 of its 12 core-minutes); 500
-    # steps rather than 600, validated at 250 and 500, keep make demo in its 10 minutes now that
-    # the ConvNet's canonical heading costs it about 10 % more a step.
-    config.cpm.train.update(num_steps=500, eval_every_steps=250)
     if args.tricpm:
         config.stages = (*config.stages, "tricpm")
     if args.runlocal:
