@@ -7,12 +7,12 @@ cores (``make demo``).
 
 Measured (2-core VM, idle; the demo capture of 60 frames per take: 1440 training frames in 24
 takes, 180 validation frames in 3 held-out takes): all 17 runs (the ConvNet, the CPM and the
-three LSTMs cross-fitted over two folds, the fold runs at half the steps) in 5 min 29 s two at
-a time (tcjax.concurrent_runs; 8.5–9 min one after another); on dataset version 1.2.0 (the
-centre's height fixed above the floor) with the ConvNet's scale augmentation, validation MPJPE
-pvh 103.7 mm, lstm_pvh 104.7, lstm_imu 35.7, fusion 51.0, cpm (Tri-CPM) 127.6, lstm_tricpm
-152.1, fusion_tricpm 61.6. The test table is in the README. Without ``:tricpm`` the paper's ten
-runs alone (the ``crops`` config is then not read).
+three LSTMs cross-fitted over two folds, the fold runs at half the steps) in 6 min 17 s two at
+a time (tcjax.concurrent_runs), against 5 min 17 s for the demo before dataset 1.3.0 and the
+ConvNet's canonical heading, measured beside it; validation MPJPE pvh 76.9 mm, lstm_pvh 77.9,
+lstm_imu 33.8, fusion 36.0, cpm (Tri-CPM) 128.3, lstm_tricpm 163.4, fusion_tricpm 48.7. The
+test table is in the README. Without ``:tricpm`` the paper's ten runs alone (the ``crops``
+config is then not read). The ConvNet also uses ``pvh.canonical_heading`` (ours, below).
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
 machine has two cores); the LSTMs and the fusion layer train with the paper's optimiser
