@@ -156,9 +156,8 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     positive integers, batch sizes that the devices of all processes cannot split evenly, an
     unknown optimiser, a learning rate that is not positive, RMSprop's decay outside [0, 1) or
     epsilon below 0, a ``pvh.shift_m`` that is not three metres >= 0, a ``pvh.scale_jitter``
-    outside [0, 1), a ``pvh.canonical_heading`` that is not a bool or a ``pvh.heading_band_m``
-    that is not (low, high) metres, an unknown ``pvh.model.kernel_init`` or ``conv_impl``,
-    ``data.val_rule`` or ``data.fold_steps``,
+    outside [0, 1), a ``pvh.heading_band_m`` that is not (low, high) metres, an unknown
+    ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or ``data.fold_steps``,
     ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
     least 2, an unknown ``imu.placement`` or ``imu.spine``, a negative ``data.worker_count``,
     an unknown stage, or split names given as one string (the takes that ``data.val_takes``
@@ -203,8 +202,6 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     jitter = config.pvh.scale_jitter
     _expect(_is_real(jitter) and 0 <= jitter < 1, "pvh.scale_jitter", "a fraction in [0, 1)",
             jitter)
-    _expect(isinstance(config.pvh.canonical_heading, bool), "pvh.canonical_heading",
-            "a bool", config.pvh.canonical_heading)
     band = config.pvh.heading_band_m
     _expect(isinstance(band, (tuple, list)) and len(band) == 2
             and all(_is_real(v) for v in band) and band[0] < band[1], "pvh.heading_band_m",

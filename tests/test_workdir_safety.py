@@ -141,7 +141,6 @@ def test_a_resumed_run_logs_each_step_once(copy):
     ("pvh.shift_m", (0.1, -0.1, 0.1),
      r"pvh.shift_m: expected three numbers of metres >= 0 \(world x, y, z\), got \(0.1, -0.1"),
     ("pvh.scale_jitter", 1.0, r"pvh.scale_jitter: expected a fraction in \[0, 1\), got 1.0"),
-    ("pvh.canonical_heading", "yes", "pvh.canonical_heading: expected a bool, got 'yes'"),
     ("pvh.heading_band_m", (0.4, -0.25),
      r"pvh.heading_band_m: expected \(low, high\) metres above the volume centre with low"),
     ("pvh.model.kernel_init", "glorot", r"pvh.model.kernel_init: expected one of \('lecun_norm"),
