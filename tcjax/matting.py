@@ -146,7 +146,7 @@ def _drop_small_blobs(matte_HxW: np.ndarray, min_fraction: float) -> np.ndarray:
     if min_fraction <= 0:
         return matte_HxW
     min_area = int(np.ceil(min_fraction * matte_HxW.size))
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(
         (matte_HxW > 0).astype(np.uint8), connectivity=8)
     keep = stats[:, cv2.CC_STAT_AREA] >= min_area
     keep[0] = False  # label 0 is the zero pixels

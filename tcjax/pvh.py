@@ -455,8 +455,8 @@ def principal_heading(volume_BxDxHxW: jax.Array, voxel_m_B: jax.Array,
     ``theta_B`` does it. The band's default, 0.85-1.5 m above a floor 1.1 m below the centre,
     holds a standing adult's torso (and the arms beside it), whose widest horizontal axis is
     the lateral one, so after the turn the performer faces ±z. Heading is told only modulo π:
-    front and back look alike to second moments. The turn follows the volume: a volume turned
-    by α has a heading α larger (mod π) up to the resampling. An empty band gives 0.
+    front and back look alike to second moments. The turn follows the volume: the volume
+    turned by α needs a turn α smaller (mod π), up to the resampling. An empty band gives 0.
     """
     if volume_BxDxHxW.ndim != 4:
         raise ValueError(f"volume_BxDxHxW: expected shape (B, D, H, W), got {volume_BxDxHxW.shape}")
