@@ -61,6 +61,14 @@ logger = logging.getLogger(__name__)
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 """XLA compiler options without the backend's optimisations, for a function that runs once."""
 
+STEP_COMPILE = {"xla_backend_optimization_level": 1}
+"""XLA compiler options for the train and predict steps on CPU: LLVM's O1 in place of XLA's
+default level. The steps compile in about half the time (the demo ConvNet's train step, whose
+Winograd transforms are some 8000 HLO ops: 9 s against 17 s, and its predict step 3 s against
+5) and run as fast. The arithmetic is XLA's either way, up to the last bits: the demo's ConvNet,
+LSTM and fusion runs trained to the same bits as at the default level, its CPM runs to within
+1e-8 of their validation errors (tests/test_models.py checks a few steps to float rounding)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class Task:
@@ -136,8 +144,10 @@ class Trainer:
         self.state_shape = jax.eval_shape(self._init, jax.random.key(0))
         self.state_sharding = jax.tree.map(lambda _: self.replicated, self.state_shape)
         self._jit_init = jax.jit(self._init, out_shardings=self.state_sharding)
-        self.train_step = jax.jit(self._train_step, donate_argnames="state")
-        self.predict = jax.jit(self._predict)
+        options = step_compiler_options(mesh)
+        self.train_step = jax.jit(self._train_step, donate_argnames="state",
+                                  compiler_options=options)
+        self.predict = jax.jit(self._predict, compiler_options=options)
 
     def init(self, key: jax.Array,
              compiler_options: Mapping[str, Any] | None = None) -> TrainState:
@@ -235,6 +245,12 @@ def make_mesh() -> Mesh:
     """All devices of all processes on one ``data`` axis, process by process (so each process
     holds one block of a batch's rows): batches split across them, parameters replicated."""
     return Mesh(np.array(jax.devices()), ("data",))
+
+
+def step_compiler_options(mesh: Mesh) -> dict[str, Any]:
+    """XLA options for compiling the train and predict steps on ``mesh``: :data:`STEP_COMPILE`
+    when its devices are CPUs, else XLA's defaults."""
+    return dict(STEP_COMPILE) if mesh.devices.flat[0].platform == "cpu" else {}
 
 
 def init_compiler_options(fast_init_compile: bool) -> dict[str, Any]:

@@ -237,6 +237,36 @@ def test_the_trainers_step_lowers_the_loss_on_a_fixed_batch(make, predict, input
     assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
 
 
+@pytest.mark.parametrize("make, predict, inputs_shape", [
+    (lambda rngs: models.PVHNet(5, **TINY, conv_impl="winograd", rngs=rngs), _pvh_net_call,
+     (4, 14, 14, 14, 1)),
+    (lambda rngs: models.TemporalLSTM(5, hidden_size=16, rngs=rngs), _lstm_call, (4, 5, 15)),
+])
+def test_the_steps_compiler_options_leave_the_training_as_xlas_defaults_train(
+        make, predict, inputs_shape, monkeypatch):
+    """trainer.STEP_COMPILE (LLVM's O1 on CPU, for compile time) trains as XLA's defaults do,
+    to float rounding."""
+    task = trainer.Task(name="model", key=inputs_shape, make_model=make, predict=predict,
+                        optimizer=optax.adam(1e-2))
+    kx, ky, kd = jax.random.split(jax.random.key(0), 3)
+    batch = {"inputs": np.asarray(jax.random.uniform(kx, inputs_shape)),
+             "targets": np.asarray(jax.random.normal(ky, (4, 5, 3)))}
+
+    def train(options):
+        monkeypatch.setattr(trainer, "STEP_COMPILE", options)
+        run = trainer.Trainer(task, trainer.make_mesh())
+        state, sharded = run.init(jax.random.key(1)), run.shard(batch)
+        for _ in range(10):
+            state, _ = run.train_step(state, sharded, kd)
+        return jax.tree.leaves(state.params), np.asarray(run.predict(state, sharded))
+
+    assert trainer.step_compiler_options(trainer.make_mesh()) == trainer.STEP_COMPILE != {}
+    (params, out), (params_default, out_default) = train(trainer.STEP_COMPILE), train({})
+    for a, b in zip(params, params_default, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out, out_default, rtol=1e-5, atol=1e-6)
+
+
 def test_max_pool_matches_flax_max_pool_on_odd_edges():
     x = jax.random.normal(jax.random.key(5), (2, 7, 6, 5, 3))
     want = nnx.max_pool(x, window_shape=(2, 2, 2), strides=(2, 2, 2), padding="VALID")
