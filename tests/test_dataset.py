@@ -535,3 +535,51 @@ def test_crops_hold_the_performer_and_their_joints_triangulate_back(capture, tmp
     truth = np.stack([e["joints"] for e in examples])
     error_mm = 1000 * np.linalg.norm(np.asarray(points) - truth, axis=-1)
     assert np.nanmedian(error_mm) < 5.0 and np.isfinite(error_mm).mean() > 0.9
+
+
+def test_configs_built_together_find_the_centres_once_and_crops_read_no_mattes(
+        capture, tmp_path, monkeypatch):
+    """A pvh build saves its performer centres (sequence.SharedCentres); a crops build under
+    the same centre options reads them and no mattes, a pvh build reads them and searches for
+    none, and both write exactly what they write alone."""
+    entry, calibration = _entry(capture, 1, "walking2"), capture / "calibration.cal"
+    skeleton = _skeleton(capture, 1)
+    pvh_options, crops_options = BuildOptions(output="pvh"), BuildOptions(output="crops")
+
+    def examples(built):
+        return built.report, [ex for _, ex in sequence.frame_examples(built)]
+
+    alone = {o.output: examples(sequence.build_sequence(entry, calibration, skeleton, o,
+                                                        tmp_path / f"alone_{o.output}"))
+             for o in (pvh_options, crops_options)}
+    shared = sequence.SharedCentres(tmp_path / "centres")
+    shared.directory.mkdir()
+    first = sequence.build_sequence(entry, calibration, skeleton, pvh_options,
+                                    tmp_path / "first", centres=shared)
+    assert len(list(shared.directory.glob("s1_walking2.*.npy"))) == 1
+    assert shared.load(entry, BuildOptions(output="crops", centre_threshold=0.2), 10) is None
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("the shared centres should have spared this")
+
+    monkeypatch.setattr(sequence, "find_centres", must_not_run)
+    second = sequence.build_sequence(entry, calibration, skeleton, pvh_options,
+                                     tmp_path / "second", centres=shared)
+    monkeypatch.setattr(sequence, "frame_mattes", must_not_run)
+    crops = sequence.build_sequence(entry, calibration, skeleton, crops_options,
+                                    tmp_path / "crops", centres=shared)
+    for output, built in (("pvh", first), ("pvh", second), ("crops", crops)):
+        report, got = examples(built)
+        assert report == alone[output][0]
+        assert len(got) == len(alone[output][1]) == built.num_frames
+        for a, b in zip(got, alone[output][1], strict=True):
+            assert a.keys() == b.keys()
+            for key in a:
+                np.testing.assert_array_equal(a[key], b[key], err_msg=f"{output}: {key}")
+
+
+def test_a_build_of_several_configs_puts_crops_last():
+    from data_pipelines.total_capture.__main__ import _build_order
+
+    assert _build_order(["crops", "pvh", "crops_paper", "mattes"]) == [
+        "pvh", "mattes", "crops", "crops_paper"]

@@ -17,6 +17,12 @@ extra installed (tensorflow-datasets 4.9.10's CLI imports apache_beam and mlcroi
 and writes tfrecord unless told). array_record (the default here) is what ``tfds.data_source``
 reads without TensorFlow.
 
+Configs built by one command share the performer centres they find (``sequence.SharedCentres``,
+in a directory under ``--data_dir`` that lives as long as the command): configs that read the
+mattes anyway build first, and ``crops`` after them reads no mattes (the demo's ``pvh,crops``:
+the crops config in a third of its time alone). Not on Beam, whose workers need not share a
+filesystem.
+
 ``--overwrite`` rebuilds a finished version beside it and swaps the new one in only once it is
 finished, so a rebuild that fails or is killed keeps the old dataset. Bad input (every file is
 checked before the first frame is processed) ends the command with the list of problems and
@@ -25,9 +31,14 @@ exit status 1, without a traceback.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import shutil
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
 
 import tensorflow_datasets as tfds
 from absl import app, flags
@@ -102,12 +113,41 @@ def main(argv: list[str]) -> int:
             f"--config: unknown builder config(s) {unknown}; expected some of {_CONFIG_NAMES}, "
             "comma-separated, or 'all'"
         )
+    with _shared_centres(_DATA_DIR.value, len(chosen) > 1 and pipeline_options is None) as shared:
+        return _build_configs(_build_order(chosen), mode, pipeline_options, shared)
+
+
+@contextlib.contextmanager
+def _shared_centres(data_dir: str, share: bool) -> Iterator[str | None]:
+    """A fresh directory under ``data_dir`` for the builds' shared centres, removed afterwards
+    (None when not ``share``)."""
+    if not share:
+        yield None
+        return
+    os.makedirs(data_dir, exist_ok=True)
+    directory = tempfile.mkdtemp(prefix=".shared-centres-", dir=data_dir)
+    try:
+        yield directory
+    finally:
+        shutil.rmtree(directory, ignore_errors=True)
+
+
+def _build_order(chosen: list[str]) -> list[str]:
+    """``chosen`` with the configs whose output is crops last: the others read the mattes
+    anyway, so the centres they find spare the crops configs all matting."""
+    output = {c.name: c.options.output for c in Builder.BUILDER_CONFIGS}
+    return sorted(chosen, key=lambda name: output[name] == "crops")
+
+
+def _build_configs(chosen: list[str], mode, pipeline_options, shared_centres_dir: str | None
+                   ) -> int:
     for config in chosen:
         builder = Builder(
             data_dir=_DATA_DIR.value,
             config=config,
             file_format=_FILE_FORMAT.value,
             num_workers=_WORKERS.value,
+            shared_centres_dir=shared_centres_dir,
         )
         start = time.perf_counter()
         try:

@@ -6,6 +6,7 @@ The options are checked when they are made, so a bad value fails before any sequ
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 
 import numpy as np
 
@@ -14,6 +15,13 @@ from tcjax.formats import totalcapture as tc
 from tcjax.protocol import OUTPUTS
 
 MATTE_SOURCES = ("auto", "given", "clean_plate")
+
+CENTRE_FIELDS = ("cameras", "matte_width", "matte_source", "matting_method", "matting_width",
+                 "align_policy", "chunk_frames", "search_voxel_m", "centre_threshold",
+                 "search_y_m", "centre_height_m")
+"""The ``BuildOptions`` fields a sequence's performer centres depend on: which frames and
+cameras, how they are matted, and how the performer is searched for in the mattes (the chunk
+size too: the search runs on padded chunks of that many frame sets)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,6 +172,13 @@ class BuildOptions:
                 f"{num_calibrated} (cameras 1..{num_calibrated})"
             )
         return numbers
+
+    def centre_digest(self) -> str:
+        """A digest of the fields the performer centres depend on (:data:`CENTRE_FIELDS`):
+        configs with equal digests find the same centres in the same capture, whatever they
+        make of them (``sequence.SharedCentres``)."""
+        fields = {name: getattr(self, name) for name in CENTRE_FIELDS}
+        return hashlib.sha256(repr(sorted(fields.items())).encode()).hexdigest()[:16]
 
     @property
     def voxel_size_m(self) -> float:

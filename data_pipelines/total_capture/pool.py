@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import functools
 import multiprocessing
 import os
 import queue
@@ -36,6 +37,7 @@ from data_pipelines.total_capture import scratch
 from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.sequence import (
     BuiltSequence,
+    SharedCentres,
     build_sequence,
     matte_size,
     read_rig,
@@ -154,6 +156,9 @@ class SequenceStore:
       num_workers: processes building sequences in parallel; 1 builds in this process.
       build: what builds one sequence, ``build_sequence`` or a function of its signature
         (module-level, so that the spawned workers can import it).
+      centres_dir: a ``SharedCentres`` directory the builds read and save performer centres in
+        (``build`` must then take ``build_sequence``'s ``centres``); None: each build finds its
+        own.
     """
 
     def __init__(
@@ -165,6 +170,7 @@ class SequenceStore:
         uses: Mapping[str, int],
         num_workers: int = 1,
         build: Callable[..., BuiltSequence] = build_sequence,
+        centres_dir: Path | None = None,
     ):
         if num_workers < 1:
             raise ValueError(f"num_workers: expected at least 1, got {num_workers}")
@@ -173,6 +179,9 @@ class SequenceStore:
         self.options = options
         self.scratch_dir = Path(scratch_dir)
         self.num_workers = num_workers
+        if centres_dir is not None:
+            Path(centres_dir).mkdir(parents=True, exist_ok=True)
+            build = functools.partial(build, centres=SharedCentres(centres_dir))
         self.build = build
         self.reports: dict[str, Mapping[str, Any]] = {}
         self._uses = collections.Counter(uses)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import os
 import shutil
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -231,15 +232,14 @@ def search_box(
     return lo, hi
 
 
-def centres_and_volumes(
+def find_centres(
     mattes_BxCxhxw: np.ndarray,
     rig: cameras_lib.Camera,
     box: tuple[np.ndarray, np.ndarray],
     options: BuildOptions,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """Performer centres (B, 3) float32 m (NaN where no performer is seen: horizontally the
-    mattes' centroid, at ``options.centre_height_m`` above the floor unless that is None) and,
-    for the ``pvh`` output, PVH volumes (B, G, G, G) uint8 ×255 around them (None otherwise)."""
+) -> np.ndarray:
+    """Performer centres (B, 3) float32 m, NaN where no performer is seen: horizontally the
+    mattes' centroid, at ``options.centre_height_m`` above the floor unless that is None."""
     centres = np.array(
         pvh.find_performer_centre(
             mattes_BxCxhxw,
@@ -254,14 +254,37 @@ def centres_and_volumes(
     )
     if options.centre_height_m is not None:  # NaN rows (no performer) stay NaN
         centres[:, 1] = np.where(np.isnan(centres[:, 1]), np.nan, options.centre_height_m)
-    if options.output != "pvh":
-        return centres, None
-    # Frames without a performer get a volume at the box centre: empty wherever a view sees it.
-    at = np.where(np.isnan(centres), (box[0] + box[1]) / 2, centres).astype(np.float32)
+    return centres
+
+
+def pvh_volumes(
+    mattes_BxCxhxw: np.ndarray,
+    rig: cameras_lib.Camera,
+    centres_Bx3: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray],
+    options: BuildOptions,
+) -> np.ndarray:
+    """PVH volumes (B, G, G, G) uint8 ×255 around ``centres_Bx3`` (``find_centres``'s, NaN rows
+    included: those frames get a volume at the box centre, empty wherever a view sees it)."""
+    at = np.where(np.isnan(centres_Bx3), (box[0] + box[1]) / 2, centres_Bx3).astype(np.float32)
     volumes = pvh.pvh_volume(
         mattes_BxCxhxw, rig, at, options.extent_m, options.pvh_voxel_m, options.grid_size
     )
-    return centres, np.round(np.clip(np.asarray(volumes), 0.0, 1.0) * 255.0).astype(np.uint8)
+    return np.round(np.clip(np.asarray(volumes), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def centres_and_volumes(
+    mattes_BxCxhxw: np.ndarray,
+    rig: cameras_lib.Camera,
+    box: tuple[np.ndarray, np.ndarray],
+    options: BuildOptions,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``find_centres`` and, for the ``pvh`` output, ``pvh_volumes`` around them (None
+    otherwise)."""
+    centres = find_centres(mattes_BxCxhxw, rig, box, options)
+    if options.output != "pvh":
+        return centres, None
+    return centres, pvh_volumes(mattes_BxCxhxw, rig, centres, box, options)
 
 
 def check_performer_found(label: str, missing: int, num_frames: int, options: BuildOptions) -> None:
@@ -295,6 +318,49 @@ def fill_missing_centres(centres_Tx3: np.ndarray, previous_3: np.ndarray) -> np.
         else:
             last = out[t]
     return out
+
+
+class SharedCentres:
+    """A directory of performer centres that one build found, for the configs built after it.
+
+    A sequence's centres depend on its mattes and the search (``BuildOptions.centre_digest``),
+    not on what a config makes of them, so a build of several configs (``--config pvh,crops``)
+    needs to find them once: the ``crops`` config, which reads the mattes for nothing else, then
+    skips matting altogether (on the demo's capture that is two thirds of its build). Files are
+    ``s<subject>_<sequence>.<digest>.npy``, (T, 3) float32 world metres with NaN rows where no
+    performer was found, written whole (a temporary file renamed into place), so a reader sees
+    a sequence's centres entirely or not at all. The directory outlives one config's build, not
+    the command that made it (``data_pipelines.total_capture.__main__`` removes it).
+    """
+
+    def __init__(self, directory: str | os.PathLike):
+        self.directory = Path(directory)
+
+    def _path(self, entry: tc.SequenceEntry, options: BuildOptions) -> Path:
+        return self.directory / f"s{entry.subject}_{entry.sequence}.{options.centre_digest()}.npy"
+
+    def load(self, entry: tc.SequenceEntry, options: BuildOptions,
+             num_frames: int) -> np.ndarray | None:
+        """The sequence's centres (T, 3) if a build under equal centre options saved them, else
+        None; ValueError naming the file when it holds another number of frames than
+        ``num_frames``."""
+        path = self._path(entry, options)
+        if not path.exists():
+            return None
+        # Read as frame_examples reads (the tfds test harness forbids np.load on paths here).
+        centres = np.array(np.lib.format.open_memmap(path, mode="r"))
+        if centres.shape != (num_frames, 3):
+            raise ValueError(f"{path}: expected centres of shape ({num_frames}, 3), got "
+                             f"{centres.shape}")
+        return centres
+
+    def save(self, entry: tc.SequenceEntry, options: BuildOptions,
+             centres_Tx3: np.ndarray) -> None:
+        """Saves the sequence's centres (as ``find_centres`` gave them, NaN rows included)."""
+        path = self._path(entry, options)
+        part = path.with_name(f"{path.name}.{os.getpid()}.part")
+        scratch.save_array(part, np.asarray(centres_Tx3, np.float32))
+        os.replace(part, path)
 
 
 # ----------------------------------------------------------------------------- one sequence
@@ -364,10 +430,13 @@ def build_sequence(
     options: BuildOptions,
     out_dir: Path,
     progress: Callable[[int], None] | None = None,
+    centres: SharedCentres | None = None,
 ) -> BuiltSequence:
     """Reads, aligns and processes one sequence into ``out_dir`` (created, in an existing parent;
     one .npy per per-frame key). ``skeleton`` is the subject's (``subject_skeletons``): the
     example's ``bone_offsets``. ``progress(n)`` is called after each chunk of ``n`` frame sets.
+    With ``centres``, the performer centres another config's build saved there are used, and
+    the ``crops`` output reads no mattes; centres found here are saved there.
 
     Raises ``FormatError`` naming the file when an input file is missing or corrupt, OSError
     naming the file when a scratch file cannot be written (a full disk), ValueError naming the
@@ -387,14 +456,20 @@ def build_sequence(
     try:  # nothing half-built stays behind
         for key, value in per_frame.items():
             scratch.save_array(out_dir / f"{key}.npy", value)
-        streams_in = frame_mattes(entry, source, options, alignment.slices, numbers)
+        known = None if centres is None else centres.load(entry, options, T)
+        # The crops output reads the mattes only to find the centres.
+        streams_in = (None if known is not None and options.output == "crops"
+                      else frame_mattes(entry, source, options, alignment.slices, numbers))
         box = search_box(cams, options.search_y_m)
         cropper = (_Cropper(entry, alignment.slices, numbers, cams, options)
                    if options.output == "crops" else None)
-        missing_centres = _write_frames(streams_in, rig, box, options, T, hw, out_dir, progress,
-                                        cropper)
+        found = _write_frames(streams_in, rig, box, options, T, hw, out_dir, progress,
+                              cropper, known)
+        missing_centres = int(np.isnan(found).any(axis=1).sum())
         if cropper is not None:
             _write_crop_joints(out_dir, cams, options.crop_px)
+        if centres is not None and known is None:
+            centres.save(entry, options, found)
         check_performer_found(sequence_label(entry), missing_centres, T, options)
     except BaseException:
         shutil.rmtree(out_dir, ignore_errors=True)
@@ -528,7 +603,7 @@ def _write_crop_joints(out_dir: Path, cams: Sequence[cameras_lib.Camera], crop_p
 
 
 def _write_frames(
-    streams_in: Sequence[Iterator[np.ndarray]],
+    streams_in: Sequence[Iterator[np.ndarray]] | None,
     rig: cameras_lib.Camera,
     box: tuple[np.ndarray, np.ndarray],
     options: BuildOptions,
@@ -537,12 +612,16 @@ def _write_frames(
     out_dir: Path,
     progress: Callable[[int], None] | None,
     cropper: _Cropper | None = None,
-) -> int:
+    known_centres_Tx3: np.ndarray | None = None,
+) -> np.ndarray:
     """Writes ``volume_centre.npy`` (T, 3) and ``volume.npy`` (T, G, G, G), ``mattes.npy``
     (T, C, h, w), or ``crops.npy`` (T, C, S, S, 3) and ``crop_boxes.npy`` (T, C, 3) (with
     ``cropper``) into ``out_dir``, one chunk of frame sets at a time from the per-camera matte
-    ``streams_in``; returns how many frames had no performer (their centre is the last found)."""
-    C = len(streams_in)
+    ``streams_in`` (None: the crops output with ``known_centres_Tx3``, which needs no mattes);
+    returns the centres as found (T, 3), NaN rows where no performer was (the stored centre of
+    such a frame is the last found). ``known_centres_Tx3``, centres found before under the same
+    options (``SharedCentres``), are used in place of a search."""
+    C = int(np.shape(rig.fx)[0])
     if options.output == "pvh":
         g = options.grid_size
         name, shape = "volume.npy", (T, g, g, g)
@@ -558,11 +637,11 @@ def _write_frames(
         else contextlib.nullcontext() as boxes_out,
     ):
         return _write_chunks(streams_in, rig, box, options, T, hw, centre_T, frames_out, progress,
-                             cropper, boxes_out)
+                             cropper, boxes_out, known_centres_Tx3)
 
 
 def _write_chunks(
-    streams_in: Sequence[Iterator[np.ndarray]],
+    streams_in: Sequence[Iterator[np.ndarray]] | None,
     rig: cameras_lib.Camera,
     box: tuple[np.ndarray, np.ndarray],
     options: BuildOptions,
@@ -573,25 +652,37 @@ def _write_chunks(
     progress: Callable[[int], None] | None,
     cropper: _Cropper | None = None,
     boxes_out: scratch.ArrayWriter | None = None,
-) -> int:
+    known_centres_Tx3: np.ndarray | None = None,
+) -> np.ndarray:
     """``_write_frames``'s loop: the T frames' centres and volumes (or mattes, or crops and
-    their boxes) appended to the writers a chunk at a time; returns how many frames had no
-    performer."""
+    their boxes) appended to the writers a chunk at a time; returns the centres as found."""
     last_centre = (box[0] + box[1]) / 2
-    missing_centres = 0
+    found = np.empty((T, 3), np.float32)
     # Every chunk has the same number of frame sets (the last padded with empty mattes), so the
     # jitted PVH compiles once per sequence shape, not once more for the remainder.
     chunk_frames = min(options.chunk_frames, T)
-    chunk = np.zeros((chunk_frames, len(streams_in), *hw), np.uint8)
+    chunk = None if streams_in is None else np.zeros(
+        (chunk_frames, len(streams_in), *hw), np.uint8)
     for start in range(0, T, chunk_frames):
         B = min(chunk_frames, T - start)
-        chunk[B:] = 0
-        for b in range(B):
-            for c, stream in enumerate(streams_in):
-                chunk[b, c] = downsample_matte(next(stream), hw)
-        centres, volumes = centres_and_volumes(chunk, rig, box, options)
-        centres = centres[:B]
-        missing_centres += int(np.isnan(centres).any(axis=1).sum())
+        if chunk is not None:
+            chunk[B:] = 0
+            for b in range(B):
+                for c, stream in enumerate(streams_in):
+                    chunk[b, c] = downsample_matte(next(stream), hw)
+        if known_centres_Tx3 is None:
+            centres = find_centres(chunk, rig, box, options)[:B]
+        else:
+            centres = known_centres_Tx3[start:start + B]
+        found[start:start + B] = centres
+        if cropper is not None:
+            output = None
+        elif options.output == "pvh":
+            padded = np.full((chunk_frames, 3), np.nan, np.float32)
+            padded[:B] = centres
+            output = pvh_volumes(chunk, rig, padded, box, options)[:B]
+        else:
+            output = chunk[:B]
         centres = fill_missing_centres(centres, last_centre)
         last_centre = centres[-1]
         centre_T.append(centres)
@@ -600,10 +691,10 @@ def _write_chunks(
             frames_out.append(crops)
             boxes_out.append(boxes)
         else:
-            frames_out.append(volumes[:B] if volumes is not None else chunk[:B])
+            frames_out.append(output)
         if progress is not None:
             progress(B)
-    return missing_centres
+    return found
 
 
 def frame_examples(built: BuiltSequence) -> Iterator[tuple[str, dict[str, Any]]]:

@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import os
+from pathlib import Path
 from typing import Any
 
 import tensorflow_datasets as tfds
@@ -100,6 +102,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
     Args:
       num_workers: processes building sequences in parallel (default: ``TCJAX_DATASET_WORKERS``
         from the environment, else one per CPU core); 1 builds in the calling process.
+      shared_centres_dir: a directory where the builds of several configs of one capture share
+        the performer centres they find (``sequence.SharedCentres``): the second config of
+        ``--config pvh,crops`` finds none itself, and ``crops`` then reads no mattes. None (the
+        default): this build finds its own. The pool path only (not Beam's workers).
       **kwargs: as ``tfds.core.GeneratorBasedBuilder`` (data_dir, config, ...).
     """
 
@@ -145,7 +151,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         ),
         TotalCaptureConfig(
             name="crops",
-            description="Per frame and camera a square crop (64 px, BGR) of 2.2 m at the "
+            description="Per frame and camera a square crop (64 px, BGR) of 2.4 m at the "
             "performer centre's depth (the centre found from the mattes, no ground truth), with "
             "the ground truth's 2-D joints in full-image and crop pixels and their visibility: "
             "the CPM's input (Tri-CPM).",
@@ -165,8 +171,10 @@ class Builder(tfds.core.GeneratorBasedBuilder):
     ]
     DEFAULT_CONFIG_NAME = "pvh"
 
-    def __init__(self, *, num_workers: int | None = None, **kwargs):
+    def __init__(self, *, num_workers: int | None = None,
+                 shared_centres_dir: str | os.PathLike | None = None, **kwargs):
         self._num_workers = pool.default_num_workers() if num_workers is None else num_workers
+        self._shared_centres_dir = shared_centres_dir
         self._store: pool.SequenceStore | None = None
         self._use_beam = False  # set per build by _download_and_prepare
         self._beam_build: Any = None  # beam_build.SequenceBuild, on the Beam path
@@ -226,6 +234,8 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 epath.Path(self.data_dir) / "scratch",
                 uses,
                 num_workers=self._num_workers,
+                centres_dir=(None if self._shared_centres_dir is None
+                             else Path(self._shared_centres_dir)),
             )
         self._skipped = skipped
         numbers = self.options.camera_numbers(index.num_cameras)  # read_rig checked it
