@@ -52,8 +52,10 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # seed 1; dataset 1.3.0, docs/protocol.md).
     config.pvh.canonical_heading = True
     config.lstm.model.update(hidden_size=128)
-    config.pvh.train.update(learning_rate=1e-3, batch_size=8, num_steps=1000,
-                            eval_every_steps=250)
+    # Predicting in batches of 8 costs 3.6 ms a volume on one core of the 2-core VM, 5.0 in 16,
+    # 7.3 in the base config's 64; the ConvNet's three runs predict some 4,000 volumes.
+    config.pvh.train.update(learning_rate=1e-3, batch_size=8, eval_batch_size=8,
+                            num_steps=1000, eval_every_steps=250)
     # Cross-fitting trains each LSTM three times (the fold runs half the steps); their
     # validation error is flat after 400.
     config.lstm.train.update(batch_size=64, num_steps=400, eval_every_steps=200)
