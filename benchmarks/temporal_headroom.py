@@ -24,10 +24,16 @@ from absl import app, flags
 
 from tcjax.protocol import SEEN_SUBJECTS
 
-_WORKDIR = flags.DEFINE_string("workdir", "work/demo", "a trained pipeline's working directory")
-_LENGTHS = flags.DEFINE_list("lengths", ["1", "2", "3", "5"], "look-backs L, frames")
-_STREAMS = flags.DEFINE_list("streams", ["pvh", "imu", "tri_cpm"],
-                             "streams of predictions/test.npz (absent ones are skipped)")
+FLAGS = flags.FLAGS
+
+
+def _define_flags() -> None:
+    """The command line's flags, defined when run as a script only (so that importing
+    :func:`causal_mean` defines none beside another module's)."""
+    flags.DEFINE_string("workdir", "work/demo", "a trained pipeline's working directory")
+    flags.DEFINE_list("lengths", ["1", "2", "3", "5"], "look-backs L, frames")
+    flags.DEFINE_list("streams", ["pvh", "imu", "tri_cpm"],
+                      "streams of predictions/test.npz (absent ones are skipped)")
 
 
 def causal_mean(estimates_NxJx3: np.ndarray, takes_N: np.ndarray, frames_N: np.ndarray,
@@ -54,11 +60,11 @@ def mpjpe_mm(estimates_NxJx3: np.ndarray, joints_NxJx3: np.ndarray) -> float:
 
 def main(argv: list[str]) -> None:
     del argv
-    path = Path(_WORKDIR.value) / "predictions" / "test.npz"
+    path = Path(FLAGS.workdir) / "predictions" / "test.npz"
     if not path.exists():
         raise app.UsageError(f"--workdir: {path} not found; train and evaluate first")
     p = np.load(path)
-    lengths = [int(v) for v in _LENGTHS.value]
+    lengths = [int(v) for v in FLAGS.lengths]
     takes = np.char.add(p["subject"].astype(str), np.char.add("/", p["sequence"].astype(str)))
     unseen = ~np.isin(p["subject"], SEEN_SUBJECTS)
 
@@ -70,7 +76,7 @@ def main(argv: list[str]) -> None:
     print(f"MPJPE (mm) on {path}: all test frames (unseen subjects)")
     print("| " + " | ".join(header) + " |")
     print("| --- |" + " ---: |" * (len(header) - 1))
-    for stream in _STREAMS.value:
+    for stream in FLAGS.streams:
         if stream not in p:
             continue
         cells = [cell(causal_mean(p[stream], takes, p["frame"], n)) for n in lengths]
@@ -79,4 +85,5 @@ def main(argv: list[str]) -> None:
         print(f"| {stream} | " + " | ".join(cells) + " |")
 
 if __name__ == "__main__":
+    _define_flags()
     app.run(main)

@@ -579,7 +579,7 @@ def test_configs_built_together_find_the_centres_once_and_crops_read_no_mattes(
 
 
 def test_a_build_of_several_configs_puts_crops_last():
-    from data_pipelines.total_capture.__main__ import _build_order
+    from data_pipelines.total_capture.total_capture_dataset_builder import build_order
 
-    assert _build_order(["crops", "pvh", "crops_paper", "mattes"]) == [
+    assert build_order(["crops", "pvh", "crops_paper", "mattes"]) == [
         "pvh", "mattes", "crops", "crops_paper"]

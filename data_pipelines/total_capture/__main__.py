@@ -44,7 +44,7 @@ import tensorflow_datasets as tfds
 from absl import app, flags
 
 from data_pipelines.total_capture import publish, validate
-from data_pipelines.total_capture.total_capture_dataset_builder import Builder
+from data_pipelines.total_capture.total_capture_dataset_builder import Builder, build_order
 from tcjax.formats import totalcapture as tc
 from tcjax.progress import is_terminal
 
@@ -114,7 +114,7 @@ def main(argv: list[str]) -> int:
             "comma-separated, or 'all'"
         )
     with _shared_centres(_DATA_DIR.value, len(chosen) > 1 and pipeline_options is None) as shared:
-        return _build_configs(_build_order(chosen), mode, pipeline_options, shared)
+        return _build_configs(build_order(chosen), mode, pipeline_options, shared)
 
 
 @contextlib.contextmanager
@@ -130,13 +130,6 @@ def _shared_centres(data_dir: str, share: bool) -> Iterator[str | None]:
         yield directory
     finally:
         shutil.rmtree(directory, ignore_errors=True)
-
-
-def _build_order(chosen: list[str]) -> list[str]:
-    """``chosen`` with the configs whose output is crops last: the others read the mattes
-    anyway, so the centres they find spare the crops configs all matting."""
-    output = {c.name: c.options.output for c in Builder.BUILDER_CONFIGS}
-    return sorted(chosen, key=lambda name: output[name] == "crops")
 
 
 def _build_configs(chosen: list[str], mode, pipeline_options, shared_centres_dir: str | None

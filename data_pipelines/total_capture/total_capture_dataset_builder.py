@@ -312,6 +312,14 @@ class Builder(tfds.core.GeneratorBasedBuilder):
                 self._beam_build = None
 
 
+def build_order(names: list[str]) -> list[str]:
+    """Config ``names`` in the order one command builds them: those whose output is crops last.
+    The others read the mattes anyway, so the centres they find (``sequence.SharedCentres``)
+    spare the crops configs all matting."""
+    output = {c.name: c.options.output for c in Builder.BUILDER_CONFIGS}
+    return sorted(names, key=lambda name: output[name] == "crops")
+
+
 def beam_requested(download_config: tfds.download.DownloadConfig) -> bool:
     """Whether the build runs on Apache Beam: it was given a Beam runner or pipeline options."""
     return download_config.beam_runner is not None or download_config.beam_options is not None
