@@ -31,7 +31,7 @@ EXPERIMENT := $(basename $(notdir $(firstword $(subst :, ,$(CONFIG)))))
 WORKDIR    ?= work/$(EXPERIMENT)
 RESULTS    ?= results/$(EXPERIMENT)
 ARGS       ?=
-# Runs trained at once, each in its own process on its share of the cores (tcjax.concurrent_runs;
+# Runs trained at once, each in its own process on its share of the cores (tcjax.training.concurrent_runs;
 # CPU only): 1 trains them one after another. The demo's small models train sooner two at a time
 # on 2 cores; it takes one per core, up to 4.
 JOBS       ?= 1
@@ -103,8 +103,8 @@ $(SYNTH_STAMP): $(RUN_STAMP) $(wildcard tcjax/synth/*.py) $(wildcard tcjax/forma
 
 dataset: $(DATASET_STAMP)
 WORKERS ?= $(shell nproc)
-$(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/protocol.py tcjax/files.py tcjax/pvh.py \
-		tcjax/matting.py tcjax/cameras.py $(wildcard tcjax/formats/totalcapture/*.py) \
+$(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/data/protocol.py tcjax/util/files.py tcjax/streams/pvh.py \
+		tcjax/streams/matting.py tcjax/geometry/cameras.py $(wildcard tcjax/formats/totalcapture/*.py) \
 		$(filter-out %_test.py,$(wildcard data_pipelines/total_capture/*.py))
 	$(PY) -m data_pipelines.total_capture --manual_dir $(DATA) --data_dir $(TFDS_DIR) \
 		--config $(DATASET_CONFIGS) --workers $(WORKERS) --overwrite
@@ -115,9 +115,9 @@ $(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/protocol.py tcjax/files.py tcja
 # from scratch: its checkpoints would otherwise read as done. An unfinished one resumes.
 train: $(TRAIN_STAMP)
 $(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG))) experiments/__init__.py \
-		tcjax/main.py tcjax/pipeline.py tcjax/stages.py tcjax/trainer.py tcjax/input.py \
-		tcjax/checkpoint.py tcjax/metrics.py tcjax/imu.py tcjax/kinematics.py tcjax/pvh.py \
-		tcjax/tricpm.py tcjax/heatmaps.py tcjax/triangulation.py tcjax/concurrent_runs.py \
+		tcjax/main.py tcjax/training/pipeline.py tcjax/training/stages.py tcjax/training/trainer.py tcjax/data/input.py \
+		tcjax/training/checkpoint.py tcjax/geometry/metrics.py tcjax/streams/imu.py tcjax/geometry/kinematics.py tcjax/streams/pvh.py \
+		tcjax/streams/tricpm.py tcjax/streams/heatmaps.py tcjax/streams/triangulation.py tcjax/training/concurrent_runs.py \
 		$(wildcard tcjax/models/*.py)
 	if [ -e $@ ]; then rm -rf $(WORKDIR); fi
 	$(PY) -m tcjax.main --config=$(CONFIG) --workdir=$(WORKDIR) \
@@ -139,8 +139,8 @@ sweep: $(DATASET_STAMP)
 # The evaluation is printed once, by `eval`, whether it was just computed or is up to date.
 eval: $(EVAL_STAMP)
 	@cat $(RESULTS)/evaluation.md
-$(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/scoring.py tcjax/tables.py \
-		tcjax/figures.py
+$(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/evaluation/scoring.py tcjax/evaluation/tables.py \
+		tcjax/evaluation/figures.py
 	$(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) --capture=$(DATA) \
 		--config=$(CONFIG) --data_dir=$(TFDS_DIR) $(if $(EVAL_SPLIT),--split=$(EVAL_SPLIT)) \
 		> /dev/null
@@ -210,8 +210,8 @@ $(H36M_SYNTH_STAMP): $(H36M_STAMP) tcjax/synth/human36m.py $(wildcard tcjax/form
 	touch $@
 
 dataset-h36m: $(H36M_DATASET_STAMP)
-$(H36M_DATASET_STAMP): $(H36M_STAMP) $(H36M_DATA_DEP) tcjax/protocol_h36m.py tcjax/pvh.py \
-		tcjax/crops.py $(wildcard tcjax/formats/human36m/*.py) \
+$(H36M_DATASET_STAMP): $(H36M_STAMP) $(H36M_DATA_DEP) tcjax/data/protocol_h36m.py tcjax/streams/pvh.py \
+		tcjax/streams/crops.py $(wildcard tcjax/formats/human36m/*.py) \
 		$(filter-out %_test.py,$(wildcard data_pipelines/human36m/*.py))
 	$(PY) -m data_pipelines.human36m --manual_dir $(H36M_DATA) --data_dir $(H36M_TFDS_DIR) \
 		--config $(H36M_CONFIGS) --overwrite
@@ -229,13 +229,13 @@ H36M_TRAIN_STAMP := $(H36M_WORKDIR)/.complete
 demo-h36m: $(H36M_RESULTS)/metrics.json
 	@cat $(H36M_RESULTS)/evaluation.md
 $(H36M_TRAIN_STAMP): $(H36M_DATASET_STAMP) experiments/h36m.py experiments/__init__.py \
-		tcjax/main.py tcjax/pipeline.py tcjax/stages.py tcjax/trainer.py tcjax/input.py \
-		tcjax/checkpoint.py tcjax/pvh.py $(wildcard tcjax/models/*.py)
+		tcjax/main.py tcjax/training/pipeline.py tcjax/training/stages.py tcjax/training/trainer.py tcjax/data/input.py \
+		tcjax/training/checkpoint.py tcjax/streams/pvh.py $(wildcard tcjax/models/*.py)
 	if [ -e $@ ]; then rm -rf $(H36M_WORKDIR); fi
 	$(PY) -m tcjax.main --config=$(H36M_CONFIG) --workdir=$(H36M_WORKDIR) \
 		--config.data.data_dir=$(H36M_TFDS_DIR) $(ARGS)
 	touch $@
-$(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) tcjax/evaluate.py tcjax/table2.py \
-		tcjax/tables.py tcjax/scoring.py tcjax/figures.py
+$(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) tcjax/evaluate.py tcjax/evaluation/table2.py \
+		tcjax/evaluation/tables.py tcjax/evaluation/scoring.py tcjax/evaluation/figures.py
 	$(PY) -m tcjax.evaluate --workdir=$(H36M_WORKDIR) --out=$(H36M_RESULTS) \
 		--config=$(H36M_CONFIG) --data_dir=$(H36M_TFDS_DIR) > /dev/null

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from absl import app
 
-from tcjax import files
+from tcjax.util import files
 
 BENCH_JSON = "results/bench.json"
 
@@ -23,8 +23,8 @@ def update_bench_json(section: str, values: Mapping[str, Any], path: str | os.Pa
                       ) -> dict[str, Any]:
     """Replaces ``section`` of the JSON file at ``path`` with ``values``, keeping other sections.
 
-    Creates the parent directories. The write is atomic (``tcjax.files``), so a concurrent reader
-    sees the old file or the new one, never half. Returns the whole merged document.
+    Creates the parent directories. The write is atomic (``tcjax.util.files``), so a concurrent
+    reader sees the old file or the new one, never half. Returns the whole merged document.
     """
     path = Path(path)
     data: dict[str, Any] = {}

@@ -8,7 +8,7 @@ each variant of the default ``colour_distance`` matting.
         [--variants default "open_radius=1 min_blob_fraction=0"] [--every 15]
 
 A variant is ``default`` or space-separated ``name=value`` parameters of
-``tcjax.matting.ColourDistanceParams``; the second above is dataset 1.2.0's matting.
+``tcjax.streams.matting.ColourDistanceParams``; the second above is dataset 1.2.0's matting.
 
 It reads the test split of the capture's built ``pvh`` config (for the joints, the cameras and
 the take of each frame), decodes every ``--every``-th frame of each test take from the
@@ -29,11 +29,12 @@ import jax
 import numpy as np
 from absl import app, flags
 
-from tcjax import input as tcinput
-from tcjax import matting, protocol
-from tcjax.cameras import project
+from tcjax.data import input as tcinput
+from tcjax.data import protocol
 from tcjax.formats import totalcapture as tc
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry.cameras import project
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
+from tcjax.streams import matting
 
 _CAPTURE = flags.DEFINE_string("capture", "data/synth",
                                "capture folder (the videos, clean_plates/)")

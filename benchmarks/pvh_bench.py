@@ -1,4 +1,5 @@
-"""PVH at the paper's scale: jit-compiled tcjax.pvh against the plain NumPy oracle, same process.
+"""PVH at the paper's scale: jit-compiled tcjax.streams.pvh against the plain NumPy oracle, same
+process.
 
     python -m benchmarks.pvh_bench [--frames 9] [--oracle_frames 1] [--out results/bench.json]
 
@@ -28,8 +29,8 @@ from benchmarks.common import (
     time_calls_cpu,
     update_bench_json,
 )
-from tcjax import cameras as cm
-from tcjax import pvh
+from tcjax.geometry import cameras as cm
+from tcjax.streams import pvh
 from tcjax.testing import pvh_numpy as oracle
 from tcjax.testing import scenes
 

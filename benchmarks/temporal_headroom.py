@@ -5,7 +5,7 @@ causal mean of its last L estimates within each take, beside the stream itself a
     python -m benchmarks.temporal_headroom [--workdir work/demo] [--lengths 1,2,3,5]
         [--streams pvh,imu,tri_cpm]
 
-It reads ``<workdir>/predictions/test.npz`` (``tcjax.pipeline``). The mean of the last L
+It reads ``<workdir>/predictions/test.npz`` (``tcjax.training.pipeline``). The mean of the last L
 frames removes what differs from frame to frame (noise) and adds the lag of L/2 frames of
 motion; it cannot remove what neighbouring frames share (a bias of the body's shape, a heading
 flipped for a whole take). So when no L > 1 lowers the error, the stream's error is nearly all
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from absl import app, flags
 
-from tcjax.protocol import SEEN_SUBJECTS
+from tcjax.data.protocol import SEEN_SUBJECTS
 
 FLAGS = flags.FLAGS
 

@@ -34,7 +34,7 @@ def parse_arg(arg: str | None, **defaults: bool | int | float | str) -> ml_colle
 def train_config(**overrides) -> ml_collections.ConfigDict:
     """One stage's optimiser and loop settings (RMSprop unless ``optimizer`` says otherwise)."""
     cfg = ml_collections.ConfigDict(dict(
-        optimizer="rmsprop",  # tcjax.stages.OPTIMIZERS: "rmsprop" (the paper's) or "adam"
+        optimizer="rmsprop",  # tcjax.training.stages.OPTIMIZERS: "rmsprop" (the paper's) or "adam"
         learning_rate=1e-3,
         rmsprop_decay=0.9,  # Keras/TF default; the paper does not say
         rmsprop_eps=1e-8,
@@ -44,7 +44,7 @@ def train_config(**overrides) -> ml_collections.ConfigDict:
         eval_every_steps=500,
         log_every_steps=50,
         # On CPU, compile the initialiser (it runs once) without XLA's optimisations: several
-        # times faster to compile (tcjax.trainer.init_compiler_options).
+        # times faster to compile (tcjax.training.trainer.init_compiler_options).
         fast_init_compile=True,
     ))
     cfg.update(overrides)
@@ -55,14 +55,14 @@ def base_config() -> ml_collections.ConfigDict:
     """The paper's architecture and optimisers; data and run length set by each experiment."""
     config = ml_collections.ConfigDict()
     config.seed = 0
-    config.stages = ("pvh", "lstm", "fusion")  # tcjax.stages.SECTIONS; see tcjax.main
+    config.stages = ("pvh", "lstm", "fusion")  # tcjax.training.stages.SECTIONS; see tcjax.main
     config.data = ml_collections.ConfigDict(dict(
         name="total_capture/pvh",
         data_dir="data/tfds",
         train_split="train",
         eval_splits=("test",),       # predictions are written for each
-        # Validation (tcjax.folds): whole takes of the training subjects, never trained on; one
-        # per subject, of three kinds of motion. The paper does not say how it validated.
+        # Validation (tcjax.training.folds): whole takes of the training subjects, never trained on;
+        # one per subject, of three kinds of motion. The paper does not say how it validated.
         val_rule="takes",
         val_takes=("s1/acting2", "s2/freestyle2", "s3/walking3"),
         val_fraction=0.2,            # val_rule="tail" only: the last 20 % of each training take
@@ -70,7 +70,7 @@ def base_config() -> ml_collections.ConfigDict:
         # folds of takes, K times, so that later stages train on out-of-fold estimates. 0: off.
         folds=2,
         # A fold run trains (K-1)/K of its stage's steps: the same passes over its smaller share.
-        fold_steps="same_epochs",    # tcjax.folds.FOLD_STEPS
+        fold_steps="same_epochs",    # tcjax.training.folds.FOLD_STEPS
         worker_count=0,              # grain worker processes (0: read in the main process)
         cache_batch_size=256,
     ))
@@ -92,19 +92,19 @@ def base_config() -> ml_collections.ConfigDict:
         # the body anywhere in the volume (docs/protocol.md). Zeros: off.
         shift_m=(0.05, 0.0, 0.05),
         # Ours, off in the paper's: turn each volume by its torso's principal horizontal axis
-        # before the ConvNet and its joints back after (tcjax.stages.pvh_task), so that a small
-        # capture need not teach it every heading. heading_band_m: the heights, metres above
+        # before the ConvNet and its joints back after (tcjax.training.stages.pvh_task), so that a
+        # small capture need not teach it every heading. heading_band_m: the heights, metres above
         # the volume centre, whose occupancy gives the axis (0.85-1.5 m above the floor).
         canonical_heading=False,
         heading_band_m=(-0.25, 0.4),
         train=train_config(optimizer="adam", learning_rate=1e-4),
     ))
     config.imu = ml_collections.ConfigDict(dict(
-        # tcjax.imu.IMU_PLACEMENTS; the paper does not say. "vision": the translation that best
-        # fits the ConvNet's estimate of the frame, so no body-specific offset is learnt.
+        # tcjax.streams.imu.IMU_PLACEMENTS; the paper does not say. "vision": the translation that
+        # best fits the ConvNet's estimate of the frame, so no body-specific offset is learnt.
         placement="vision",
-        # tcjax.imu.SPINE_MODES: "fixed", the paper's ("unmeasured bones kept fixed"), or ours,
-        # "spread": the Hips→sternum rotation spread over Spine..Spine2 by bone length
+        # tcjax.streams.imu.SPINE_MODES: "fixed", the paper's ("unmeasured bones kept fixed"), or
+        # ours, "spread": the Hips→sternum rotation spread over Spine..Spine2 by bone length
         # (docs/conventions.md).
         spine="fixed",
     ))

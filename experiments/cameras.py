@@ -16,8 +16,8 @@ or by hand::
 
 Every stage trains on the ``pvh_cams1357`` dataset (four views), and is tested on its ``test``
 split and on ``pvh_cams2468/test``: the same frames, IMUs and ground truth, the volumes carved
-from the other four cameras (``tcjax.input.dataset_split``). Nothing is retrained for the unseen
-cameras. Each table names the cameras its columns' vision stream saw.
+from the other four cameras (``tcjax.data.input.dataset_split``). Nothing is retrained for the
+unseen cameras. Each table names the cameras its columns' vision stream saw.
 
 ``arg`` ``runlocal``: every stage for a couple of steps, for tests and smoke checks.
 """

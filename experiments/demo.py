@@ -8,8 +8,8 @@ cores (``make demo``).
 Measured (2-core VM, idle; the demo capture of 60 frames per take: 1440 training frames in 24
 takes, 180 validation frames in 3 held-out takes): all 17 runs (the ConvNet, the CPM and the
 three LSTMs cross-fitted over two folds, the fold runs at half the steps) in 5 min 15 s two at
-a time (tcjax.concurrent_runs) in a fresh clone at commit 6ee9697, against 5 min 50 s at
-c9c33c8 in the same hour (the steps' compile options, tcjax.trainer.STEP_COMPILE, and the
+a time (tcjax.training.concurrent_runs) in a fresh clone at commit 6ee9697, against 5 min 50 s at
+c9c33c8 in the same hour (the steps' compile options, tcjax.training.trainer.STEP_COMPILE, and the
 ConvNet's predict batch, below); validation MPJPE pvh 76.9 mm, lstm_pvh 77.9, lstm_imu 33.8,
 fusion 36.0, cpm (Tri-CPM) 128.3, lstm_tricpm 163.4, fusion_tricpm 48.7. The
 test table is in the README. Without ``:tricpm`` the paper's ten runs alone (the ``crops``

@@ -3,7 +3,7 @@
 The vision stream alone, as the paper runs it on Human3.6M (which has no IMUs): the ConvNet on
 the ``human36m/pvh`` volumes (the PVH from the four cameras' given masks) and its temporal LSTM
 (PVH-TSP), trained on S1, S5, S6, S7, S8 and tested on S9, S11 (the builder's splits), scored
-per action on 17 joints (``tcjax.table2``)::
+per action on 17 joints (``tcjax.evaluation.table2``)::
 
     python -m data_pipelines.human36m --manual_dir <Human3.6M root> --data_dir data/tfds/h36m
     python -m tcjax.main --config=experiments/h36m.py --workdir=work/h36m \
@@ -42,11 +42,12 @@ ACTIONS = (
     "Sitting", "SittingDown", "Smoking", "Waiting", "WalkDog", "Walking", "WalkTogether",
 )  # fmt: skip
 """Human3.6M's actions, by the builder's canonical names (experiments import ml_collections
-only, so this is a copy of tcjax.table2.ACTIONS; tests/test_experiments.py checks they agree)."""
+only, so this is a copy of tcjax.evaluation.table2.ACTIONS; tests/test_experiments.py checks they
+agree)."""
 
 VALIDATION_TAKES = tuple(f"s{subject}/{action} 2" for subject, action
                          in zip(itertools.cycle(TRAIN_SUBJECTS), ACTIONS))
-"""Takes named ``s<subject>/<action> <subaction>`` (tcjax.input.take_name)."""
+"""Takes named ``s<subject>/<action> <subaction>`` (tcjax.data.input.take_name)."""
 
 
 def get_config(arg: str | None = None) -> ml_collections.ConfigDict:

@@ -21,8 +21,8 @@ augmentation about the vertical axis; two LSTM layers of 1024 cells, look-back 5
 a 64-unit fusion layer, RMSprop at 1e-4. Not in the paper, so ours: the ConvNet's optimiser and
 learning rate (Adam at 1e-4), its He-normal initialisation, a random scale of ±10 % about the
 floor and a horizontal shift of up to 5 cm with the turn (docs/protocol.md),
-batch sizes, step counts, and the protocol (base_config, tcjax.folds): whole validation takes
-of the training subjects (s1/acting2, s2/freestyle2, s3/walking3), used only to pick the best
+batch sizes, step counts, and the protocol (base_config, tcjax.training.folds): whole validation
+takes of the training subjects (s1/acting2, s2/freestyle2, s3/walking3), used only to pick the best
 checkpoint; two-fold cross-fitting by take, so the LSTMs and the fusion layer train on
 out-of-fold estimates (fold runs train half the steps); the IMU skeleton placed on the
 ConvNet's estimate (docs/protocol.md). The convolutions are XLA's (cuDNN on the GPU). ``arg``

@@ -4,10 +4,10 @@
         [--config=experiments/demo.py] [--data_dir=data/tfds] [--nopictures] \
         [--bootstrap_resamples=2000] [--bootstrap_seed=0] [--split=pvh_cams2468/test]
 
-Loads the test predictions that ``tcjax.pipeline`` writes and scores them (``tcjax.scoring``: which
-files, which frames, which subjects are seen), writes the tables (``tcjax.tables``) and draws the
-pictures (``tcjax.figures``). Only the scorer reads the ground truth; the frames shown in pictures
-are chosen by frame number.
+Loads the test predictions that ``tcjax.training.pipeline`` writes and scores them
+(``tcjax.evaluation.scoring``: which files, which frames, which subjects are seen), writes the
+tables (``tcjax.evaluation.tables``) and draws the pictures (``tcjax.evaluation.figures``). Only the
+scorer reads the ground truth; the frames shown in pictures are chosen by frame number.
 
 ``--split`` scores one evaluation split of the config (``predictions/<split>.npz``) instead of
 ``test``: under a camera protocol (experiments/cameras.py), ``pvh_cams2468/test`` is the same test
@@ -22,7 +22,7 @@ Writes into ``--out`` (default ``results/<workdir name>``):
                                        per claim both MPJPEs, margin_mm (baseline − stream),
                                        interval_mm (95 % bootstrap over whole test takes),
                                        verdict (holds / fails / not resolved), takes, resamples
-                                       (``tcjax.scoring``'s docstring)
+                                       (``tcjax.evaluation.scoring``'s docstring)
   evaluation.md                        all of the above as text: what this command prints
   per_joint_errors.png                 per-joint MPJPE bars of every stream
   error_over_time.png                  per-frame error along one unseen test sequence
@@ -54,24 +54,17 @@ from absl import app, flags
 from flax import nnx
 from ml_collections import config_flags
 
-from tcjax import (
-    figures,
-    files,
-    protocol,
-    protocol_h36m,
-    scoring,
-    stages,
-    table2,
-    tables,
-    trainer,
-    tricpm,
-)
-from tcjax.cameras import Camera, num_cameras, scale_image
+from tcjax.data import protocol, protocol_h36m
+from tcjax.data.input import CropFrameSource, open_source
+from tcjax.data.protocol import SEEN_SUBJECTS
+from tcjax.evaluation import figures, scoring, table2, tables
+from tcjax.evaluation.scoring import Predictions, Scores
+from tcjax.evaluation.tables import STREAM_NAMES
 from tcjax.formats import totalcapture as tc
-from tcjax.input import CropFrameSource, open_source
-from tcjax.protocol import SEEN_SUBJECTS
-from tcjax.scoring import Predictions, Scores
-from tcjax.tables import STREAM_NAMES
+from tcjax.geometry.cameras import Camera, num_cameras, scale_image
+from tcjax.streams import tricpm
+from tcjax.training import stages, trainer
+from tcjax.util import files
 
 logger = logging.getLogger("tcjax.evaluate")  # not "__main__" under python -m
 
@@ -319,7 +312,7 @@ def tricpm_detections(workdir: Path, config: Any, crops: Source, rows: np.ndarra
                       ) -> tuple[np.ndarray, Any]:
     """The trained CPM's (``<workdir>/cpm``, best checkpoint) detections ``(F, C, J, 3)``
     (full-image u, v and confidence) of the crops examples ``rows``, and their triangulation
-    (tcjax.tricpm) with the config's ``cpm.a``, ``cpm.b``: one frame at a time, so memory
+    (tcjax.streams.tricpm) with the config's ``cpm.a``, ``cpm.b``: one frame at a time, so memory
     holds one frame's crops whatever their size."""
     records = CropFrameSource(crops, rows)
     num_joints = records[0]["targets"].shape[0]
@@ -504,9 +497,9 @@ def evaluate(
 def evaluate_actions(arrays: Mapping[str, np.ndarray], workdir: Path, out: Path,
                      pictures: bool = True, resamples: int = scoring.BOOTSTRAP_RESAMPLES,
                      seed: int = scoring.BOOTSTRAP_SEED, split: str = "test") -> Evaluation:
-    """Table 2 (``tcjax.table2``) of an action dataset's predictions file ``arrays`` (Human3.6M:
-    per frame its ``action``), its claims and two pictures (per-joint errors, the error over
-    one test take), written to ``out`` as ``evaluate``'s files are; frames where the truth or a
+    """Table 2 (``tcjax.evaluation.table2``) of an action dataset's predictions file ``arrays``
+    (Human3.6M: per frame its ``action``), its claims and two pictures (per-joint errors, the error
+    over one test take), written to ``out`` as ``evaluate``'s files are; frames where the truth or a
     stream is not finite are left out (counted)."""
     present = {s: arrays[s].astype(np.float64) for s in tables.STREAMS if s in arrays}
     if not present:

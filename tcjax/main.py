@@ -7,10 +7,10 @@
 takes one value per repeated flag, or a Python literal: ``--config.stages="('pvh', 'lstm')"``).
 The config is locked: an override of a key that does not exist, or of the wrong type, fails
 before anything runs. Rerunning the same command resumes where it stopped. ``--jobs=N`` trains
-up to N runs whose inputs are ready at once on a CPU machine (tcjax.concurrent_runs).
+up to N runs whose inputs are ready at once on a CPU machine (tcjax.training.concurrent_runs).
 
-Many JAX processes (tcjax.distributed; the README's "Training on many JAX processes"): every
-process runs this same command, told its place by ``--coordinator_address``,
+Many JAX processes (tcjax.training.distributed; the README's "Training on many JAX processes"):
+every process runs this same command, told its place by ``--coordinator_address``,
 ``--num_processes`` and ``--process_id``, by ``JAX_COORDINATOR_ADDRESS``, or by ``srun``
 (SLURM); ``--distributed=on`` lets JAX detect them (Cloud TPU). ``python -m tcjax.launch
 --nproc=2 -- <these flags>`` starts several on one machine.
@@ -24,7 +24,7 @@ from absl import app, flags
 from absl import logging as absl_logging
 from ml_collections import config_flags
 
-from tcjax import distributed, pipeline
+from tcjax.training import distributed, pipeline
 
 _CONFIG = config_flags.DEFINE_config_file(
     "config", None, "Experiment config file, e.g. experiments/demo.py[:arg].", lock_config=True)
@@ -33,8 +33,8 @@ _STAGES = flags.DEFINE_list(
     "stages", None, "Comma-separated subset of pvh,lstm,fusion; overrides config.stages.")
 _JOBS = flags.DEFINE_integer(
     "jobs", 1, "Train up to this many runs whose inputs are ready at once, each in its own "
-    "process on its share of the CPU cores (tcjax.concurrent_runs): the same results, sooner "
-    "on a CPU machine. 1: one after another, in this process.")
+    "process on its share of the CPU cores (tcjax.training.concurrent_runs): the same "
+    "results, sooner on a CPU machine. 1: one after another, in this process.")
 _DISTRIBUTED = flags.DEFINE_enum(
     "distributed", "auto", distributed.MODES,
     "Start multi-controller JAX: auto (when the flags below, JAX_COORDINATOR_ADDRESS or a SLURM "

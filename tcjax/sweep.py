@@ -27,7 +27,7 @@ from typing import Any
 
 from absl import app, flags
 
-from tcjax import files
+from tcjax.util import files
 
 _CONFIG = flags.DEFINE_string("config", None, "Experiment file, e.g. experiments/demo.py[:arg].")
 _WORKDIR = flags.DEFINE_string("workdir", None, "Directory holding one workdir per sweep point.")

@@ -18,12 +18,12 @@ recording shows is what the dataset holds. Entities, in the Vicon world (metres,
   world/vicon/joints, bones     the Vicon skeleton, joints labelled
   world/vicon/bone_axes         the Vicon orientation of each IMU's bone, as x/y/z arrows (pale)
   world/imu/bone_axes           the IMU solve's bone orientations q_ref ⊗ q_imu ⊗ conj(q_bone)
-                                (``tcjax.imu.bone_orientations``), drawn at the same joints
+                                (``tcjax.streams.imu.bone_orientations``), drawn at the same joints
                                 (saturated); where they disagree, the two triads part
   world/pvh                     the dataset's 30³ PVH around the performer centre found without
                                 ground truth: voxel centres above ``--pvh_threshold``
   imu_error_deg/<site>          the angle between IMU and Vicon bone orientation, per sensor
-and, with ``--workdir`` (its test predictions, ``tcjax.scoring.load_predictions``):
+and, with ``--workdir`` (its test predictions, ``tcjax.evaluation.scoring.load_predictions``):
   world/estimates/<stream>      each stream's joints and bones
   mpjpe_mm/<stream>             per-frame MPJPE; joint_error_mm/<stream>: per joint
   summary                       the sequence's MPJPE per stream, over all its test frames
@@ -51,11 +51,14 @@ from tqdm import tqdm
 
 from data_pipelines.total_capture import sequence as sequence_lib
 from data_pipelines.total_capture.options import BuildOptions
-from tcjax import cameras as cameras_lib
-from tcjax import imu, progress, rotations, scoring
+from tcjax.evaluation import scoring
+from tcjax.evaluation.tables import STREAM_NAMES
 from tcjax.formats import totalcapture as tc
-from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21, imu_joint_indices
-from tcjax.tables import STREAM_NAMES
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.geometry import rotations
+from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21, imu_joint_indices
+from tcjax.streams import imu
+from tcjax.util import progress
 
 logger = logging.getLogger("tcjax.view")
 

@@ -1,7 +1,7 @@
 """A small in-memory stand-in for the tfds data source: random but self-consistent examples.
 
 Every example has exactly the keys, shapes and dtypes of docs/conventions.md ("The dataset
-example", ``tcjax.protocol.example_spec``); the cameras are placeholders nothing here reads.
+example", ``tcjax.data.protocol.example_spec``); the cameras are placeholders nothing here reads.
 The performer walks a straight line while turning; the skeleton holds its rest pose (all local
 rotations identity) under the turning root, so ground-truth positions, joint orientations and IMU
 readings (identity calibration: each IMU reads its bone's global orientation) agree, and the
@@ -14,9 +14,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from tcjax import protocol, rotations
-from tcjax.cameras import look_at, make_camera, project
-from tcjax.skeleton import IMU_SITES, REST_ROOT_ROTATION, TOTALCAPTURE_21, imu_joint_indices
+from tcjax.data import protocol
+from tcjax.geometry import rotations
+from tcjax.geometry.cameras import look_at, make_camera, project
+from tcjax.geometry.skeleton import (
+    IMU_SITES,
+    REST_ROOT_ROTATION,
+    TOTALCAPTURE_21,
+    imu_joint_indices,
+)
 from tests.oracles.kinematics_numpy import rest_positions
 
 VOLUME_SIZE = 30
@@ -119,7 +125,7 @@ class FakeCrops:
     FakeActionCapture): ``num_views`` cameras on a 4 m circle looking at the middle of the walk,
     each frame's square crop around its volume centre (``side_m`` metres at the centre's depth)
     resized to ``crop_size`` pixels, with a bright disc at every joint in the crop, the
-    joints' crop pixels (``tcjax.heatmaps`` conventions: pixel centres at integers; the box
+    joints' crop pixels (``tcjax.streams.heatmaps`` conventions: pixel centres at integers; the box
     ``(x0, y0, side)`` maps crop u to ``x0 − ½ + (u + ½)·side/S``) and their visibility."""
 
     def __init__(self, frames, num_views=4, crop_size=32, side_m=2.4, image_size=240):

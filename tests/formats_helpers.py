@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from hypothesis import settings
 
-from tcjax.cameras import Camera
 from tcjax.formats import totalcapture as tc
+from tcjax.geometry.cameras import Camera
 
 J, S = len(tc.VICON_JOINTS), len(tc.XSENS_SITES)
 FAST = settings(max_examples=20, deadline=None)

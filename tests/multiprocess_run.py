@@ -5,11 +5,11 @@
 
 ``LAYOUT.json`` says what trains:
 
-* ``{"what": "fusion", "train": {...}}``: tcjax.trainer.fit of the fusion layer on
+* ``{"what": "fusion", "train": {...}}``: tcjax.training.trainer.fit of the fusion layer on
   tests.test_train.fusion_data (random streams; compiles in a second), with ``train``'s changes
   to its loop settings; the run's directory is ``WORKDIR/fusion``.
 * ``{"what": "pipeline", "stages": [...], "folds": K, "train": {section: {...}}}``:
-  tcjax.pipeline.train_and_evaluate of tests.test_train.tiny_config so changed, on the fake
+  tcjax.training.pipeline.train_and_evaluate of tests.test_train.tiny_config so changed, on the fake
   capture.
 
 ``--linger_after=<run>:<step>``: once the run ``<run>`` (its directory under WORKDIR) has saved
@@ -27,12 +27,12 @@ from pathlib import Path
 
 import jax
 
-from tcjax import distributed
+from tcjax.training import distributed
 
 
 def _linger_after(workdir: Path, run: str, step: int) -> None:
     """Makes every process sleep once ``run`` has saved ``step`` (see the module docstring)."""
-    from tcjax import checkpoint
+    from tcjax.training import checkpoint
 
     save = checkpoint.StageCheckpoints.save
     target = Path(os.path.abspath(workdir / run / "checkpoints"))
@@ -47,8 +47,8 @@ def _linger_after(workdir: Path, run: str, step: int) -> None:
 
 
 def train_fusion(workdir: Path, layout: dict) -> dict:
-    """The fusion layer trained by tcjax.trainer.fit in ``workdir/fusion``."""
-    from tcjax import stages, trainer
+    """The fusion layer trained by tcjax.training.trainer.fit in ``workdir/fusion``."""
+    from tcjax.training import stages, trainer
     from tests.test_train import fusion_data, tiny_config
 
     # Process 0 writes the random streams and the frame cache; then every process reads them.
@@ -73,7 +73,7 @@ def pipeline_config(layout: dict):
 
 
 def train_pipeline(workdir: Path, layout: dict) -> dict:
-    from tcjax import pipeline
+    from tcjax.training import pipeline
     from tests.test_train import fake_sources
 
     return pipeline.train_and_evaluate(pipeline_config(layout), workdir,

@@ -31,7 +31,7 @@ from apache_beam.options.pipeline_options import PipelineOptions  # noqa: E402
 
 from data_pipelines.total_capture import beam_build, pool, sequence  # noqa: E402
 from data_pipelines.total_capture.total_capture_dataset_builder import Builder  # noqa: E402
-from tcjax import files  # noqa: E402
+from tcjax.util import files  # noqa: E402
 from tests.conftest import DUMMY  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

@@ -16,9 +16,10 @@ import pytest
 
 from data_pipelines.total_capture import pool, scratch, sequence, skeletons
 from data_pipelines.total_capture.options import BuildOptions
-from tcjax import protocol, rotations
+from tcjax.data import protocol
 from tcjax.formats import totalcapture as tc
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry import rotations
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
 from tests.oracles import kinematics_numpy
 
 MATTES = BuildOptions(output="mattes")

@@ -16,10 +16,13 @@ from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.total_capture_dataset_builder import Builder
 from experiments import cameras as cameras_experiment
 from experiments import demo
-from tcjax import evaluate, pipeline, protocol, pvh
-from tcjax import input as tcinput
-from tcjax.cameras import make_camera
+from tcjax import evaluate
+from tcjax.data import input as tcinput
+from tcjax.data import protocol
 from tcjax.formats import totalcapture as tc
+from tcjax.geometry.cameras import make_camera
+from tcjax.streams import pvh
+from tcjax.training import pipeline
 from tests.conftest import DUMMY
 
 
@@ -143,8 +146,8 @@ def test_the_paper_reads_volumes_sampled_as_the_paper_says():
 
 
 def test_a_subsets_volumes_are_the_pvh_of_those_cameras_mattes(tmp_path):
-    """Built from cameras 2, 4, 6, 8 alone, the volumes are what tcjax.pvh carves from those four
-    cameras' mattes (taken from the mattes output of all eight), and the example's camera
+    """Built from cameras 2, 4, 6, 8 alone, the volumes are what tcjax.streams.pvh carves from those
+    four cameras' mattes (taken from the mattes output of all eight), and the example's camera
     arrays are those four cameras of the calibration."""
     index = tc.index_capture(DUMMY)
     entry, calibration = index.get(4, "acting3"), DUMMY / "calibration.cal"

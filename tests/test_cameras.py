@@ -1,4 +1,5 @@
-"""tcjax.cameras against OpenCV (cv2.projectPoints / undistortPoints / resize) and by properties."""
+"""tcjax.geometry.cameras against OpenCV (cv2.projectPoints / undistortPoints / resize) and by
+properties."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcjax import cameras as cm
+from tcjax.geometry import cameras as cm
 
 PROPERTY = settings(max_examples=40, deadline=None)
 DIST = (-0.18, 0.04, 0.0012, -0.0009, -0.004)  # k1 k2 p1 p2 k3: a wide-angle lens, not extreme

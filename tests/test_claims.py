@@ -1,4 +1,5 @@
-"""tcjax.scoring's claims: the bootstrap interval over whole test takes and its verdict, on
+"""tcjax.evaluation.scoring's claims: the bootstrap interval over whole test takes and its verdict,
+on
 per-frame errors with known answers, and the interval in claims.json and evaluation.md."""
 
 from __future__ import annotations
@@ -8,7 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from tcjax import evaluate, metrics, scoring
+from tcjax import evaluate
+from tcjax.evaluation import scoring
+from tcjax.geometry import metrics
 from tests.test_evaluate import FRAMES, _arrays, _workdir
 
 
@@ -70,7 +73,7 @@ def test_resampling_is_by_take_not_by_frame():
 
 def test_each_resample_pools_all_frames_of_the_drawn_takes():
     """The vectorised resamples against the plain recipe: concatenate the drawn takes' frames,
-    compute both MPJPEs with tcjax.metrics, subtract."""
+    compute both MPJPEs with tcjax.geometry.metrics, subtract."""
     rng = np.random.default_rng(2)
     takes = _takes(3, 8, 5)
     n = len(takes)

@@ -1,4 +1,4 @@
-"""tcjax.concurrent_runs: runs at once (``--jobs``) train what one after another trains."""
+"""tcjax.training.concurrent_runs: runs at once (``--jobs``) train what one after another trains."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from tcjax import concurrent_runs, pipeline
+from tcjax.training import concurrent_runs, pipeline
 from tests.test_train import fake_sources, tiny_config
 
 

@@ -12,10 +12,10 @@ import optax
 import pytest
 from flax import nnx
 
-from tcjax import heatmaps
 from tcjax.models import CPM, cpm
+from tcjax.streams import heatmaps
 
-# tcjax.trainer.FAST_COMPILE (XLA without its backend optimisations, for code run once or
+# tcjax.training.trainer.FAST_COMPILE (XLA without its backend optimisations, for code run once or
 # twice), spelled out: importing the trainer costs this file 1.3 s.
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
 

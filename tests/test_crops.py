@@ -1,11 +1,12 @@
-"""tcjax.crops: the box from a world point, image → crop, joints → crop pixels, visibility."""
+"""tcjax.streams.crops: the box from a world point, image → crop, joints → crop pixels,
+visibility."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from tcjax import cameras as cameras_lib
-from tcjax import crops
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.streams import crops
 
 
 def _camera(width=200, height=202):

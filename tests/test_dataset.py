@@ -1,5 +1,5 @@
 """The total_capture builder's logic: the paper's splits, the per-frame example, and building
-sequences of a capture (data_pipelines.total_capture, tcjax.protocol)."""
+sequences of a capture (data_pipelines.total_capture, tcjax.data.protocol)."""
 
 from __future__ import annotations
 
@@ -17,10 +17,11 @@ import pytest
 
 from data_pipelines.total_capture import pool, sequence, skeletons
 from data_pipelines.total_capture.options import BuildOptions
-from tcjax import protocol, rotations
-from tcjax.cameras import make_camera, project
+from tcjax.data import protocol
 from tcjax.formats import totalcapture as tc
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry import rotations
+from tcjax.geometry.cameras import make_camera, project
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
 from tests.oracles import kinematics_numpy
 
 # ----------------------------------------------------------------------------- protocol
@@ -443,11 +444,13 @@ out["example"] = {k: [list(np.shape(v)), type(v).__name__ if np.isscalar(v) or i
 metadata = tfds.builder("total_capture/pvh", data_dir=data_dir).info.metadata
 out["skipped"] = metadata["skipped_sequences"]
 
-# The mattes config's examples give the pvh config's volumes through tcjax.pvh (on-the-fly PVH).
+# The mattes config's examples give the pvh config's volumes through tcjax.streams.pvh (on-the-fly
+# PVH).
 from pathlib import Path
 from data_pipelines.total_capture import sequence, skeletons
 from data_pipelines.total_capture.options import BuildOptions
-from tcjax import protocol, pvh
+from tcjax.data import protocol
+from tcjax.streams import pvh
 from tcjax.formats import totalcapture as tc
 index = tc.index_capture(manual_dir)
 built = sequence.build_sequence(
@@ -471,7 +474,7 @@ print(json.dumps(out))
 def test_builds_and_reads_without_tensorflow(capture, tmp_path):
     """array_record build and tfds.data_source read in a process where TensorFlow cannot be
     imported; the volumes hold the performer around a centre found without ground truth, and
-    the mattes config reproduces them through tcjax.pvh."""
+    the mattes config reproduces them through tcjax.streams.pvh."""
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     run = subprocess.run(
         [sys.executable, "-c", _TF_FREE, str(capture), str(tmp_path / "tfds")],
@@ -502,10 +505,11 @@ def test_builds_and_reads_without_tensorflow(capture, tmp_path):
 
 def test_crops_hold_the_performer_and_their_joints_triangulate_back(capture, tmp_path):
     """The crops config end to end: the stored 2-D joints are the ground truth projected with
-    the example's own cameras (tcjax.cameras.project, not the builder's cv2 path), their crop
-    pixels follow the box (tcjax.heatmaps.image_to_crop), most joints are in the crops, and
-    ideal belief maps at the crop joints triangulate (tcjax.tricpm) back to the ground truth."""
-    from tcjax import heatmaps, tricpm
+    the example's own cameras (tcjax.geometry.cameras.project, not the builder's cv2 path), their
+    crop pixels follow the box (tcjax.streams.heatmaps.image_to_crop), most joints are in the crops,
+    and ideal belief maps at the crop joints triangulate (tcjax.streams.tricpm) back to the ground
+    truth."""
+    from tcjax.streams import heatmaps, tricpm
 
     options = BuildOptions(output="crops", crop_px=64)
     built = sequence.build_sequence(_entry(capture, 1, "walking2"), capture / "calibration.cal",

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tcjax import cameras as cameras_lib
-from tcjax import triangulation as tri
 from tcjax.formats import detections as det
 from tcjax.formats import totalcapture as tc
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
+from tcjax.streams import triangulation as tri
 
 J = TOTALCAPTURE_21.names
 

@@ -1,4 +1,5 @@
-"""tcjax.evaluate (and tcjax.scoring under it) on a tiny fake workdir whose predictions have known
+"""tcjax.evaluate (and tcjax.evaluation.scoring under it) on a tiny fake workdir whose predictions
+have known
 errors."""
 
 from __future__ import annotations
@@ -10,11 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
-from tcjax import evaluate, metrics, scoring, tables
-from tcjax.cameras import look_at, make_camera, scale_image
+from tcjax import evaluate
+from tcjax.data.protocol import camera_arrays, cameras_from_example
+from tcjax.evaluation import scoring, tables
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import camera_arrays, cameras_from_example
-from tcjax.skeleton import EVAL_16, TOTALCAPTURE_21
+from tcjax.geometry import metrics
+from tcjax.geometry.cameras import look_at, make_camera, scale_image
+from tcjax.geometry.skeleton import EVAL_16, TOTALCAPTURE_21
 
 J = TOTALCAPTURE_21.num_joints
 FRAMES = 5
@@ -111,7 +114,7 @@ def test_claims_are_measured_not_asserted(tmp_path):
 
 def test_a_stream_not_trained_is_absent_and_logged(tmp_path, caplog):
     arrays = _arrays(streams=("pvh", "imu"))
-    with caplog.at_level(logging.WARNING, logger="tcjax.scoring"):
+    with caplog.at_level(logging.WARNING, logger="tcjax.evaluation.scoring"):
         result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert list(table) == ["pvh", "imu"]
@@ -138,7 +141,7 @@ def test_the_mean_pose_is_the_last_row_of_every_table(tmp_path):
 
 def test_a_workdir_from_before_the_mean_pose_is_scored_without_it(tmp_path, caplog):
     arrays = _arrays(streams=tuple(s for s in OFFSET_MM if s != "mean_pose"))
-    with caplog.at_level(logging.WARNING, logger="tcjax.scoring"):
+    with caplog.at_level(logging.WARNING, logger="tcjax.evaluation.scoring"):
         result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert list(table) == [s for s in tables.STREAMS[:-1] if s not in tables.OPTIONAL_STREAMS]

@@ -17,8 +17,9 @@ from flax import nnx
 from ml_collections import config_flags
 
 from experiments import demo, parse_arg
-from tcjax import stages, sweep, trainer
+from tcjax import sweep
 from tcjax.models import cpm
+from tcjax.training import stages, trainer
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = str(REPO / "experiments" / "demo.py")
@@ -124,7 +125,7 @@ def test_the_papers_runlocal_steps_every_stage_on_the_pipelines_batches():
     for stage in stages.STAGES:
         run = trainer.Trainer(stage.task(config, 21), mesh)
         b = config[stage.section].train.batch_size
-        if stage.source == "crops":  # tcjax.input.CropViewSource's records
+        if stage.source == "crops":  # tcjax.data.input.CropViewSource's records
             batch = {"crop": jax.ShapeDtypeStruct((b, 32, 32, 3), jnp.uint8),
                      "uv": jax.ShapeDtypeStruct((b, 21, 2), jnp.float32),
                      "visible": jax.ShapeDtypeStruct((b, 21), jnp.float32)}

@@ -1,12 +1,14 @@
-"""tcjax.folds (validation takes, cross-fitting folds) and tcjax.imu.place_on_vision."""
+"""tcjax.training.folds (validation takes, cross-fitting folds) and
+tcjax.streams.imu.place_on_vision."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from tcjax import folds, imu
-from tcjax.input import FrameIndex
+from tcjax.data.input import FrameIndex
+from tcjax.streams import imu
+from tcjax.training import folds
 
 
 def _index(takes: dict[tuple[int, str], int]) -> tuple[FrameIndex, np.ndarray]:

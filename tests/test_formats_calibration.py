@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tcjax.cameras import Camera
 from tcjax.formats import totalcapture as tc
+from tcjax.geometry.cameras import Camera
 from tests.formats_helpers import FAST, random_camera, where
 
 # ----------------------------------------------------------------------------- real-syntax sample

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tcjax import files
 from tcjax.formats import totalcapture as tc
+from tcjax.util import files
 from tests.formats_helpers import FAST, J, S, edit_line, unit_quats, where
 
 # ----------------------------------------------------------------------------- real-syntax samples

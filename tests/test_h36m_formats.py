@@ -1,4 +1,4 @@
-"""tcjax.formats.human36m and tcjax.protocol_h36m against hand-written samples of the release's
+"""tcjax.formats.human36m and tcjax.data.protocol_h36m against hand-written samples of the release's
 syntax: the joint order, the units and axes of the CDF, the transposed v7.3 masks, the stems'
 renames and sub-actions, the known corrupt file, and the camera convention."""
 
@@ -14,9 +14,9 @@ cdflib = pytest.importorskip("cdflib", reason="the .[h36m] extra (cdflib, h5py, 
 h5py = pytest.importorskip("h5py")
 mat73 = pytest.importorskip("mat73")
 
-from tcjax import cameras as cameras_lib  # noqa: E402
+from tcjax.data.protocol_h36m import ACTIONS, H36M_17, H36M_32_PARENTS, example_spec  # noqa: E402
 from tcjax.formats import human36m as h36m  # noqa: E402
-from tcjax.protocol_h36m import ACTIONS, H36M_17, H36M_32_PARENTS, example_spec  # noqa: E402
+from tcjax.geometry import cameras as cameras_lib  # noqa: E402
 
 # 3d-pose-baseline data_utils.H36M_NAMES, typed from its source: the 17 named of the 32.
 _BASELINE_NAMES = {0: "Hip", 1: "RHip", 2: "RKnee", 3: "RFoot", 6: "LHip", 7: "LKnee",

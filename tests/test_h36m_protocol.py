@@ -1,4 +1,5 @@
-"""The vision-only protocol of Human3.6M (experiments/h36m.py, tcjax.table2): the pipeline on a
+"""The vision-only protocol of Human3.6M (experiments/h36m.py, tcjax.evaluation.table2): the
+pipeline on a
 dataset without IMUs, takes named by action, and Table 2."""
 
 from __future__ import annotations
@@ -11,8 +12,10 @@ import numpy as np
 import pytest
 
 from experiments import h36m
-from tcjax import evaluate, pipeline, table2
-from tcjax import input as tcinput
+from tcjax import evaluate
+from tcjax.data import input as tcinput
+from tcjax.evaluation import table2
+from tcjax.training import pipeline
 from tests.fake_capture import FakeActionCapture, FakeCapture
 
 TRAIN_TAKES = (("Walking", 1), ("Eating", 2), ("Photo", 1))

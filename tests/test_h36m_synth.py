@@ -13,10 +13,10 @@ pytest.importorskip("cdflib", reason="the .[h36m] extra (cdflib, h5py, mat73)")
 
 from data_pipelines.human36m import sequence  # noqa: E402
 from data_pipelines.human36m.options import BuildOptions  # noqa: E402
-from tcjax import cameras as cameras_lib  # noqa: E402
+from tcjax.data.protocol_h36m import CAMERA_IDS, H36M_17  # noqa: E402
 from tcjax.formats import human36m as h36m  # noqa: E402
 from tcjax.formats import totalcapture as tc  # noqa: E402
-from tcjax.protocol_h36m import CAMERA_IDS, H36M_17  # noqa: E402
+from tcjax.geometry import cameras as cameras_lib  # noqa: E402
 from tcjax.synth import human36m as synth  # noqa: E402
 
 DUMMY = Path(__file__).resolve().parents[1] / "data_pipelines" / "human36m" / "dummy_data"
@@ -101,7 +101,7 @@ def test_crops_hold_the_joints_and_the_performer(index):
     project into the crop where the performer is (brighter than the dark room is not assumed:
     the joints' crop pixels are compared with the crop's own silhouette, the mask cropped)."""
     from data_pipelines.human36m import crops as h36m_crops
-    from tcjax import crops
+    from tcjax.streams import crops
 
     entry = next(e for e in index.sequences if e.label == "S11/Photo 1")
     plan, _ = sequence.plan_sequence(entry, index.camera_file,

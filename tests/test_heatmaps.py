@@ -1,4 +1,5 @@
-"""tcjax.heatmaps: the pixel-centre convention, targets ↔ decode, the staged loss, crop ↔ image."""
+"""tcjax.streams.heatmaps: the pixel-centre convention, targets ↔ decode, the staged loss, crop ↔
+image."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tcjax import heatmaps as hm
+from tcjax.streams import heatmaps as hm
 
 
 def _inner_joints(rng, batch, joints, crop, stride):

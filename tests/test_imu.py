@@ -1,4 +1,5 @@
-"""tcjax.imu on synthetic ground truth: readings made from a known pose must give that pose back."""
+"""tcjax.streams.imu on synthetic ground truth: readings made from a known pose must give that pose
+back."""
 
 from __future__ import annotations
 
@@ -7,8 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tcjax import imu, kinematics, rotations
-from tcjax import skeleton as sk
+from tcjax.geometry import kinematics, rotations
+from tcjax.geometry import skeleton as sk
+from tcjax.streams import imu
 
 SKEL = sk.TOTALCAPTURE_21
 J = SKEL.num_joints

@@ -9,8 +9,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tcjax import imu, rotations
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry import rotations
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
+from tcjax.streams import imu
 from tcjax.synth import __main__ as cli
 from tcjax.synth import capture, imu_sim
 from tcjax.synth.imu_sim import IMU_TERMS, ImuNoise

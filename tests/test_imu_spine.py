@@ -1,4 +1,5 @@
-"""tcjax.imu's ``spine`` option: the unmeasured Spine..Spine2 kept fixed (the paper's) or given
+"""tcjax.streams.imu's ``spine`` option: the unmeasured Spine..Spine2 kept fixed (the paper's) or
+given
 their share by bone length of the measured Hips→sternum rotation ('spread')."""
 
 from __future__ import annotations
@@ -10,8 +11,10 @@ from scipy.spatial.transform import Rotation
 
 from experiments import base_config
 from experiments import paper as paper_experiment
-from tcjax import imu, kinematics, pipeline
-from tcjax import skeleton as sk
+from tcjax.geometry import kinematics
+from tcjax.geometry import skeleton as sk
+from tcjax.streams import imu
+from tcjax.training import pipeline
 
 SKEL = sk.TOTALCAPTURE_21
 J = SKEL.num_joints
@@ -34,7 +37,7 @@ def below(j: int) -> set[int]:
 
 def bent_capture(seed: int, bend_deg: float = 50.0):
     """T frames whose spine truly bends by a random rotation spread by bone length (built with
-    scipy, independently of tcjax.imu); the other unmeasured joints keep identity locals."""
+    scipy, independently of tcjax.streams.imu); the other unmeasured joints keep identity locals."""
     rng = np.random.default_rng(seed)
     offsets = SKEL.offsets * rng.uniform(0.8, 1.2, size=(J, 1))
     lengths = np.linalg.norm(offsets[list(CHAIN)], axis=-1)

@@ -1,4 +1,5 @@
-"""tcjax.input: the frame cache, look-back windows, hold-out, records and rotation augmentation."""
+"""tcjax.data.input: the frame cache, look-back windows, hold-out, records and rotation
+augmentation."""
 
 from __future__ import annotations
 
@@ -10,8 +11,12 @@ import numpy as np
 import pytest
 
 from experiments import demo
-from tcjax import files, imu, protocol, pvh, rotations, stages
-from tcjax import input as tcinput
+from tcjax.data import input as tcinput
+from tcjax.data import protocol
+from tcjax.geometry import rotations
+from tcjax.streams import imu, pvh
+from tcjax.training import stages
+from tcjax.util import files
 from tests.fake_capture import EXTENT, VOLUME_SIZE, FakeCapture
 
 
@@ -192,7 +197,7 @@ def test_imu_stream_placed_by_its_joint_mean(cached):
 def test_a_lost_sensor_leaves_the_other_joints_placed(cached):
     """A NaN sensor (the left lower leg's) makes only the joints below it NaN; the joint mean of
     the rest still sits at the centre, so the frame keeps its finite joints."""
-    from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21
+    from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21
 
     _, frames = cached
     rows = slice(0, 4)

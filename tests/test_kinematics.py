@@ -1,4 +1,5 @@
-"""tcjax.kinematics: FK against the plain NumPy loop of tests/oracles, inverses, invariants."""
+"""tcjax.geometry.kinematics: FK against the plain NumPy loop of tests/oracles, inverses,
+invariants."""
 
 from __future__ import annotations
 
@@ -10,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from tcjax import kinematics as kin
-from tcjax import skeleton as sk
+from tcjax.geometry import kinematics as kin
+from tcjax.geometry import skeleton as sk
 from tests.oracles import kinematics_numpy
 
 SKEL = sk.TOTALCAPTURE_21

@@ -1,4 +1,5 @@
-"""tcjax.matting: synthetic plate + rendered figure with lighting noise → matte vs the truth."""
+"""tcjax.streams.matting: synthetic plate + rendered figure with lighting noise → matte vs the
+truth."""
 
 from __future__ import annotations
 
@@ -6,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from tcjax import matting
 from tcjax.formats import totalcapture as tc
+from tcjax.streams import matting
 
 H, W = 120, 160
 

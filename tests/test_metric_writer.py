@@ -1,4 +1,4 @@
-"""tcjax.metric_writer through the real trainer: TensorBoard's event files, read back by
+"""tcjax.training.metric_writer through the real trainer: TensorBoard's event files, read back by
 TensorFlow's reader, hold what metrics.jsonl holds, across an interrupted and resumed run; and
 without tensorboardX only the JSON lines are written."""
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from experiments import demo
-from tcjax import stages, trainer
-from tcjax.metric_writer import JSONL_NAME, TENSORBOARD_DIR, MetricWriter
+from tcjax.training import stages, trainer
+from tcjax.training.metric_writer import JSONL_NAME, TENSORBOARD_DIR, MetricWriter
 from tests.test_train import fusion_data
 
 TAGS = {"loss", "mpjpe_mm", "learning_rate", "examples_per_s", "val_mpjpe_mm"}

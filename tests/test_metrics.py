@@ -5,7 +5,7 @@ import pytest
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
-from tcjax import metrics
+from tcjax.geometry import metrics
 
 
 def _pose(rng, frames=4, joints=21):

@@ -12,9 +12,10 @@ import pytest
 from flax import nnx
 from jax import lax
 
-from tcjax import models, trainer
+from tcjax import models
 from tcjax.models import conv3d
 from tcjax.models.pvh_net import max_pool_2x2x2
+from tcjax.training import trainer
 
 TINY = dict(volume_size=14, conv_features=(4, 6, 6, 6), fc_features=(16, 16))
 

@@ -2,9 +2,9 @@
 process with two forced CPU devices: the same parameters, metrics and outputs (rtol 1e-5), and
 after ``kill -9`` of one process, a relaunch that finishes as the uninterrupted run.
 
-The quick test (in ``make test``) trains the fusion layer through tcjax.trainer.fit; the heavy
-one (``pytest -m heavy tests/test_multiprocess.py``, or ``make test-heavy``) the whole pipeline.
-Every process is a subprocess running tests/multiprocess_run.py.
+The quick test (in ``make test``) trains the fusion layer through tcjax.training.trainer.fit; the
+heavy one (``pytest -m heavy tests/test_multiprocess.py``, or ``make test-heavy``) the whole
+pipeline. Every process is a subprocess running tests/multiprocess_run.py.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tcjax import distributed, launch, stages
-from tcjax import input as tcinput
+from tcjax import launch
+from tcjax.data import input as tcinput
+from tcjax.training import distributed, stages
 from tests import multiprocess_run
 from tests.test_train import _numpy, _restore, _step_lines, stage_tasks, tiny_config
 
@@ -300,7 +301,7 @@ def test_the_local_launcher_gives_each_process_its_place():
 
 
 def test_a_batch_the_devices_cannot_split_names_the_config_key(monkeypatch):
-    from tcjax import pipeline
+    from tcjax.training import pipeline
 
     config = tiny_config()
     config.lstm.train.eval_batch_size = 3

@@ -1,4 +1,4 @@
-"""tcjax.progress: a bar in a log file redraws rarely; on a terminal as tqdm does."""
+"""tcjax.util.progress: a bar in a log file redraws rarely; on a terminal as tqdm does."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import io
 
 from tqdm import tqdm
 
-from tcjax import progress
+from tcjax.util import progress
 
 
 class _Terminal(io.StringIO):

@@ -1,4 +1,5 @@
-"""tcjax.pvh against the NumPy oracle (tcjax/testing/pvh_numpy.py), analytic hulls and scipy.
+"""tcjax.streams.pvh against the NumPy oracle (tcjax/testing/pvh_numpy.py), analytic hulls and
+scipy.
 
 Tolerances: the oracle is float64; tcjax works in float32 (≈1e-6 on occupancies in [0, 1]) and the
 sparse path may read blocks certainly below ``skip_below`` (1e-6) as 0. ATOL = 5e-6 covers both.
@@ -13,8 +14,9 @@ import numpy as np
 import pytest
 import scipy.ndimage
 
-from tcjax import cameras as cm
-from tcjax import pvh, pvh_sparse, rotations
+from tcjax.geometry import cameras as cm
+from tcjax.geometry import rotations
+from tcjax.streams import pvh, pvh_sparse
 from tcjax.testing import pvh_numpy as oracle
 from tcjax.testing import scenes
 

@@ -1,5 +1,6 @@
-"""tcjax.tables and tcjax.figures: Table 3 numbers on the right frames, the files' shapes, and
-pictures that show what they claim (bars and lines of the errors, skeleton pixels where the joints
+"""tcjax.evaluation.tables and tcjax.evaluation.figures: Table 3 numbers on the right frames, the
+files' shapes, and pictures that show what they claim (bars and lines of the errors, skeleton pixels
+where the joints
 project, joints on the right voxel)."""
 
 import csv
@@ -10,10 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
-from tcjax import figures, metrics, tables
-from tcjax.cameras import look_at, make_camera, project, stack_cameras
-from tcjax.skeleton import TOTALCAPTURE_21
-from tcjax.tables import STREAM_NAMES
+from tcjax.evaluation import figures, tables
+from tcjax.evaluation.tables import STREAM_NAMES
+from tcjax.geometry import metrics
+from tcjax.geometry.cameras import look_at, make_camera, project, stack_cameras
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
 
 # Designed error (mm) of every joint of every frame in each cell, per stream; unseen/A3 has no
 # frames. Frame counts differ per cell, so a frame-weighted mean differs from a mean of cells.

@@ -1,4 +1,5 @@
-"""tcjax.rotations against scipy.spatial.transform.Rotation (scalar-LAST xyzw) and by properties."""
+"""tcjax.geometry.rotations against scipy.spatial.transform.Rotation (scalar-LAST xyzw) and by
+properties."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.spatial.transform import Rotation
 
-from tcjax import rotations as rot
+from tcjax.geometry import rotations as rot
 
 ATOL = 2e-5  # float32 arithmetic
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")

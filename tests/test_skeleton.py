@@ -1,4 +1,5 @@
-"""tcjax.skeleton: validation, lookups, and the TotalCapture constants against a capture's files."""
+"""tcjax.geometry.skeleton: validation, lookups, and the TotalCapture constants against a capture's
+files."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tcjax import skeleton as sk
-from tcjax.skeleton import Skeleton
+from tcjax.geometry import skeleton as sk
+from tcjax.geometry.skeleton import Skeleton
 from tests.oracles.kinematics_numpy import rest_positions
 
 # A capture in TotalCapture's own layout, committed with the tfds builder. Its files are parsed here

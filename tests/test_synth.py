@@ -1,8 +1,8 @@
 """tcjax.synth: a small synthetic capture written through the CLI, read back with the readers.
 
 One capture (2 subjects × 2 takes × 16 frames at 160 × 90) is written once per module and checked
-against what the generator meant, against the conventions the consumers use (tcjax.imu,
-tcjax.cameras.project on calibration.cal), and byte for byte against a second run.
+against what the generator meant, against the conventions the consumers use (tcjax.streams.imu,
+tcjax.geometry.cameras.project on calibration.cal), and byte for byte against a second run.
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tcjax import cameras, imu, kinematics, rotations
 from tcjax.formats import totalcapture as tc
-from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21, imu_joint_indices
+from tcjax.geometry import cameras, kinematics, rotations
+from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21, imu_joint_indices
+from tcjax.streams import imu
 from tcjax.synth import __main__ as cli
 from tcjax.synth import capture, imu_sim, motion, photometry, render, seeding
 from tcjax.synth.motion import JOINT_LIMITS, SEQUENCES, Motion, Pose

@@ -1,4 +1,5 @@
-"""tcjax.pipeline, tcjax.stages and tcjax.trainer: every stage for real on tiny data, resume,
+"""tcjax.training.pipeline, tcjax.training.stages and tcjax.training.trainer: every stage for real
+on tiny data, resume,
 determinism, NaN stop, sharding."""
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ import optax
 import pytest
 
 from experiments import demo
-from tcjax import files, folds, metrics, pipeline, stages, trainer
-from tcjax import input as tcinput
-from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
+from tcjax.data import input as tcinput
+from tcjax.geometry import metrics
+from tcjax.training import folds, pipeline, stages, trainer
+from tcjax.training.checkpoint import LayoutMismatchError, StageCheckpoints
+from tcjax.util import files
 from tests.fake_capture import FakeCapture
 
 REPO = Path(__file__).resolve().parents[1]

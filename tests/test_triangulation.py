@@ -1,4 +1,5 @@
-"""tcjax.triangulation: DLT from any views, the paper's sigmoid rejection, and its edge cases."""
+"""tcjax.streams.triangulation: DLT from any views, the paper's sigmoid rejection, and its edge
+cases."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ import jax
 import numpy as np
 import pytest
 
-from tcjax import cameras as cameras_lib
-from tcjax import figures
-from tcjax import triangulation as tri
+from tcjax.evaluation import figures
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.streams import triangulation as tri
 
 A, B = 0.5, -5.0  # half an inlier at 10 px
 

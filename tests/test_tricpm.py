@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from experiments import demo
-from tcjax import evaluate, heatmaps, pipeline, stages
-from tcjax import input as tcinput
+from tcjax import evaluate
+from tcjax.data import input as tcinput
+from tcjax.streams import heatmaps
+from tcjax.training import pipeline, stages
 from tests.fake_capture import FakeCapture, FakeCrops
 
 
@@ -99,7 +101,7 @@ def test_tricpm_trains_cross_fitted_and_writes_its_three_streams(tricpm_run, tmp
             assert npz[stream].shape == (14, 21, 3) and np.isfinite(npz[stream]).all()
         keys = list(npz.files)
     assert keys.index("mean_pose") < keys.index("cameras")  # appended streams keep places
-    # No fold run of the CPM predicts a take it trained on (tcjax.folds).
+    # No fold run of the CPM predicts a take it trained on (tcjax.training.folds).
     train = tcinput.FrameArrays(workdir / "cache" / "train")
     fold0 = np.load(next((workdir / "cpm" / "fold0" / "estimates").glob("train.step*.npy")))
     predicted = np.isfinite(fold0).all(axis=(1, 2))

@@ -1,4 +1,5 @@
-"""The Tri-CPM pictures of tcjax.figures: detections per view, and the rejection's curve."""
+"""The Tri-CPM pictures of tcjax.evaluation.figures: detections per view, and the rejection's
+curve."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tcjax import figures
+from tcjax.evaluation import figures
 
 
 def test_kept_detections_are_green_and_rejected_ones_red_where_they_were_detected(tmp_path):

@@ -10,9 +10,10 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from tcjax import rotations, view  # noqa: E402
+from tcjax import view  # noqa: E402
 from tcjax.formats import totalcapture as tc  # noqa: E402
-from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21  # noqa: E402
+from tcjax.geometry import rotations  # noqa: E402
+from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21  # noqa: E402
 
 FRAMES = 5  # the dummy capture's s1/walking2
 

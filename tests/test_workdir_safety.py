@@ -1,6 +1,6 @@
 """A workdir is never silently reused for other data or another config, bad settings and a missing
 dataset are refused before anything is written, and reruns survive a damaged summary and redo
-metrics lines once (tcjax.workdir, tcjax.pipeline, tcjax.trainer)."""
+metrics lines once (tcjax.training.workdir, tcjax.training.pipeline, tcjax.training.trainer)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from tcjax import input as tcinput
-from tcjax import pipeline
-from tcjax import workdir as tcworkdir
+from tcjax.data import input as tcinput
+from tcjax.training import pipeline
+from tcjax.training import workdir as tcworkdir
 from tests.fake_capture import FakeCapture
 from tests.test_train import tiny_config
 
@@ -103,7 +103,7 @@ def test_outputs_without_a_fingerprint_are_refused(copy, tmp_path):
 
 def test_a_cut_short_summary_is_read_as_absent(copy, caplog):
     (copy / "summary.json").write_text('{"stages": {"pvh": {"best_st')
-    with caplog.at_level(logging.WARNING, logger="tcjax.pipeline"):
+    with caplog.at_level(logging.WARNING, logger="tcjax.training.pipeline"):
         summary = pipeline.train_and_evaluate(pvh_config(), copy, sources().__getitem__)
     assert "summary.json: not JSON" in caplog.text
     assert json.loads((copy / "summary.json").read_text()) == summary

@@ -2,8 +2,8 @@
 
 The crop's centre is the performer's centre found from the masks (no ground truth:
 ``sequence.performer_centres``, as the PVH's), projected into each view; its side is
-``BuildOptions.crop_m`` metres at that depth, resized to ``crop_px`` (``tcjax.crops``). Joints are
-projected through each view's own camera (its full video frame, distortion included).
+``BuildOptions.crop_m`` metres at that depth, resized to ``crop_px`` (``tcjax.streams.crops``).
+Joints are projected through each view's own camera (its full video frame, distortion included).
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ import numpy as np
 
 from data_pipelines.human36m import sequence
 from data_pipelines.human36m.options import BuildOptions
-from tcjax import crops
+from tcjax.data.protocol_h36m import CAMERA_IDS, H36M_17
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol_h36m import CAMERA_IDS, H36M_17
+from tcjax.streams import crops
 
 
 def _kept_video_frames(path, kept: np.ndarray) -> Iterator[np.ndarray]:

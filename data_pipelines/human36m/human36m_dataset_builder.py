@@ -8,7 +8,7 @@ Read, without TensorFlow::
 
     tfds.data_source("human36m/pvh", split="test", data_dir=<tfds dir>)
 
-The example's contract is ``tcjax.protocol_h36m`` (docs/human36m.md); the work is done by
+The example's contract is ``tcjax.data.protocol_h36m`` (docs/human36m.md); the work is done by
 ``sequence`` beside this file, which reuses the total_capture builder's per-sequence functions.
 Every sequence's files are opened (headers) when the splits are planned, so bad input fails
 before the first frame is built. Sequences are built in the calling process.
@@ -24,9 +24,9 @@ import tensorflow_datasets as tfds
 
 from data_pipelines.human36m import crops, sequence
 from data_pipelines.human36m.options import BuildOptions
+from tcjax.data.protocol_h36m import CAMERA_IDS, H36M_17, PROTOCOL, example_spec
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol_h36m import CAMERA_IDS, H36M_17, PROTOCOL, example_spec
 
 logger = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from tcjax.protocol_h36m import CONFIGS
+from tcjax.data.protocol_h36m import CONFIGS
 
 
 @dataclasses.dataclass(frozen=True)

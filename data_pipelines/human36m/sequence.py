@@ -25,11 +25,11 @@ import numpy as np
 
 from data_pipelines.human36m.options import BuildOptions
 from data_pipelines.total_capture import sequence as tc_sequence
-from tcjax import cameras as cameras_lib
+from tcjax.data.protocol import camera_arrays
+from tcjax.data.protocol_h36m import CAMERA_IDS, H36M_17
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import camera_arrays
-from tcjax.protocol_h36m import CAMERA_IDS, H36M_17
+from tcjax.geometry import cameras as cameras_lib
 
 logger = logging.getLogger(__name__)
 

@@ -46,7 +46,7 @@ from absl import app, flags
 from data_pipelines.total_capture import publish, validate
 from data_pipelines.total_capture.total_capture_dataset_builder import Builder, build_order
 from tcjax.formats import totalcapture as tc
-from tcjax.progress import is_terminal
+from tcjax.util.progress import is_terminal
 
 _MANUAL_DIR = flags.DEFINE_string("manual_dir", None, "TotalCapture root (real or synthetic).")
 _DATA_DIR = flags.DEFINE_string("data_dir", None, "tfds data directory to build into.")
@@ -98,7 +98,7 @@ def main(argv: list[str]) -> int:
     )
     if not is_terminal(sys.stderr):
         # tfds's bars redraw up to ten times a second, each a record in a log file; the build's
-        # own bar (tcjax.progress) and tfds's INFO lines show the progress there.
+        # own bar (tcjax.util.progress) and tfds's INFO lines show the progress there.
         tfds.disable_progress_bar()
     mode = (
         tfds.download.GenerateMode.REUSE_CACHE_IF_EXISTS

@@ -38,9 +38,9 @@ import apache_beam as beam
 from data_pipelines.total_capture import pool, scratch, sequence
 from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
-from tcjax import files
+from tcjax.data.protocol import sequence_label
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import sequence_label
+from tcjax.util import files
 
 
 @dataclasses.dataclass(frozen=True)

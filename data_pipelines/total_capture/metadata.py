@@ -12,7 +12,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from data_pipelines.total_capture.options import BuildOptions
-from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21
+from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21
 
 
 def options_metadata(

@@ -10,9 +10,9 @@ import hashlib
 
 import numpy as np
 
-from tcjax import matting
+from tcjax.data.protocol import OUTPUTS
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import OUTPUTS
+from tcjax.streams import matting
 
 MATTE_SOURCES = ("auto", "given", "clean_plate")
 
@@ -31,7 +31,7 @@ class BuildOptions:
     Attributes:
       output: 'pvh' (a PVH volume per frame), 'mattes' (the C downsampled mattes per frame) or
         'crops' (per view a square crop around the performer centre, with the ground truth's
-        2-D joints: Tri-CPM's input; ``tcjax.protocol.example_spec``).
+        2-D joints: Tri-CPM's input; ``tcjax.data.protocol.example_spec``).
       cameras: the calibration's cameras (1-based numbers, as in ``camK``) the examples are made
         from, in this order; None: every camera the capture's ``calibration.cal`` has. A subset
         is a view protocol (Remelli et al. 2020's cameras 1, 3, 5, 7): the PVH, the mattes and
@@ -62,7 +62,7 @@ class BuildOptions:
       matte_source: 'given' (the dataset's mattes, error if absent), 'clean_plate' (background
         subtraction against each camera's clean plate), or 'auto' (given where a sequence has them
         for every camera, else clean plates).
-      matting_method: the ``tcjax.matting`` method for background subtraction.
+      matting_method: the ``tcjax.streams.matting`` method for background subtraction.
       matting_width: width in pixels at which background subtraction runs: each frame and
         its clean plate are area-downsampled to it first (never upsampled), and the matte is
         then downsampled to ``matte_width`` as always. None (the default, and every dataset

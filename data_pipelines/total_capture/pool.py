@@ -43,9 +43,9 @@ from data_pipelines.total_capture.sequence import (
     read_rig,
 )
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
+from tcjax.data.protocol import sequence_label
 from tcjax.formats import totalcapture as tc
-from tcjax.progress import bar_options
-from tcjax.protocol import sequence_label
+from tcjax.util.progress import bar_options
 
 # ----------------------------------------------------------------------------- in a worker
 

@@ -23,7 +23,7 @@ from types import TracebackType
 
 import numpy as np
 
-from tcjax.protocol import example_spec
+from tcjax.data.protocol import example_spec
 
 PER_FRAME_KEYS = ("volume_centre", "imu_quat_wxyz", "imu_acc", "joints", "joint_quat_wxyz")
 """The per-frame keys every scratch directory holds, besides the output's (``OUTPUT_KEYS``)."""

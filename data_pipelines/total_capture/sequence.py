@@ -3,16 +3,16 @@
 ``build_sequence`` reads one sequence through ``tcjax.formats.totalcapture``, cuts its streams to
 one length (``align_streams``), turns each frame set into C soft mattes, one per camera of
 ``BuildOptions.cameras`` (default: all the calibration has); they are the dataset's own, or
-background subtraction against the camera's clean plate with ``tcjax.matting``), downsamples them
-and, for the ``pvh`` output, computes a PVH volume centred on the performer found without ground
-truth (``tcjax.pvh``, jit, batched over frames). Per-frame arrays go to ``.npy`` files in a
-scratch directory (by ordinary writes, ``scratch.ArrayWriter``, so a full disk is an error naming
-the file), so memory stays bounded by one chunk of frames whatever the sequence length. A
-sequence where no frame shows a performer is an error; one where many frames show none, a
+background subtraction against the camera's clean plate with ``tcjax.streams.matting``), downsamples
+them and, for the ``pvh`` output, computes a PVH volume centred on the performer found without
+ground truth (``tcjax.streams.pvh``, jit, batched over frames). Per-frame arrays go to ``.npy``
+files in a scratch directory (by ordinary writes, ``scratch.ArrayWriter``, so a full disk is an
+error naming the file), so memory stays bounded by one chunk of frames whatever the sequence length.
+A sequence where no frame shows a performer is an error; one where many frames show none, a
 warning (``BuildOptions.max_missing_centre_fraction``).
 
 ``frame_examples`` is the pure step from one built sequence to its per-frame example dicts, with
-the keys and dtypes of docs/conventions.md ("The dataset example", ``tcjax.protocol``).
+the keys and dtypes of docs/conventions.md ("The dataset example", ``tcjax.data.protocol``).
 """
 
 from __future__ import annotations
@@ -32,11 +32,11 @@ import numpy as np
 from data_pipelines.total_capture import scratch
 from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
-from tcjax import cameras as cameras_lib
-from tcjax import crops as crops_lib
-from tcjax import matting, pvh
+from tcjax.data.protocol import camera_arrays, sequence_label
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import camera_arrays, sequence_label
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.streams import crops as crops_lib
+from tcjax.streams import matting, pvh
 
 logger = logging.getLogger(__name__)
 
@@ -419,7 +419,7 @@ class BuiltSequence:
 
     @property
     def label(self) -> str:
-        """'s1/walking2' (``tcjax.protocol.sequence_label``)."""
+        """'s1/walking2' (``tcjax.data.protocol.sequence_label``)."""
         return sequence_label(self)
 
 
@@ -556,7 +556,8 @@ def _sequence_constants(
 
 class _Cropper:
     """The ``crops`` output's per-view crops: each camera's aligned video frames, cropped around
-    each frame's performer centre as it is found (``tcjax.crops``: ``crop_m`` at the centre's
+    each frame's performer centre as it is found (``tcjax.streams.crops``: ``crop_m`` at the
+    centre's
     depth, resized to ``crop_px``), through the full-resolution ``cams``."""
 
     def __init__(self, entry: tc.SequenceEntry, slices: Mapping[str, slice],

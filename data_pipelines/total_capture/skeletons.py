@@ -13,16 +13,16 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from tcjax import kinematics, rotations
+from tcjax.data.protocol import sequence_label
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import sequence_label
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry import kinematics, rotations
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
 
 logger = logging.getLogger(__name__)
 
 CALIBRATION_SEQUENCES = ("rom1", "rom2", "rom3")
 """The takes a subject's skeleton is measured from: range-of-motion trials, as a Vicon subject
-calibration uses, and never a test sequence of ``tcjax.protocol.PROTOCOL``."""
+calibration uses, and never a test sequence of ``tcjax.data.protocol.PROTOCOL``."""
 
 
 MIN_QUAT_NORM = 1e-6

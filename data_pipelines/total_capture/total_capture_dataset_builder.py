@@ -10,9 +10,9 @@ Read, without TensorFlow::
 
 The description (README.md), citation (CITATIONS.bib) and tags (TAGS.txt) are read by tfds from
 beside this file. The work is done by the modules beside it (``options``, ``skeletons``,
-``sequence``, ``pool``, ``metadata``) and the dataset's contract by ``tcjax.protocol``; this module
-only maps them onto tfds. (The tfds test harness forbids ``os`` and ``open`` here, so files are
-touched through those modules only.)
+``sequence``, ``pool``, ``metadata``) and the dataset's contract by ``tcjax.data.protocol``; this
+module only maps them onto tfds. (The tfds test harness forbids ``os`` and ``open`` here, so files
+are touched through those modules only.)
 
 Two things differ from a plain tfds builder. Every file the build will read is checked before the
 first frame set is processed (``validate``), so bad input fails in seconds naming the file. And a
@@ -40,7 +40,7 @@ from etils import epath
 
 from data_pipelines.total_capture import metadata, pool, publish, sequence, skeletons, validate
 from data_pipelines.total_capture.options import BuildOptions
-from tcjax import protocol
+from tcjax.data import protocol
 from tcjax.formats import totalcapture as tc
 
 _HOMEPAGE = "https://cvssp.org/data/totalcapture/"
@@ -118,7 +118,7 @@ class Builder(tfds.core.GeneratorBasedBuilder):
         "1.2.0": "The volume centre's height is fixed above the floor (BuildOptions."
         "centre_height_m, 1.1 m), where it was the mattes' centroid's, which depends on the "
         "body and its mattes; crops are 2.4 m, the cube's face.",
-        "1.3.0": "Clean-plate mattes drop specks by their size (tcjax.matting's "
+        "1.3.0": "Clean-plate mattes drop specks by their size (tcjax.streams.matting's "
         "min_blob_fraction) where an opening of 1 pixel dropped them by their shape, and with "
         "them limbs a pixel or two wide: legs inside the mattes 0.92-1.0 per subject, where "
         "0.65-0.98.",

@@ -23,9 +23,9 @@ from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.pool import SequenceBuildError
 from data_pipelines.total_capture.sequence import matte_source, read_rig
 from data_pipelines.total_capture.skeletons import CALIBRATION_SEQUENCES
-from tcjax.cameras import Camera
+from tcjax.data.protocol import sequence_label
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol import sequence_label
+from tcjax.geometry.cameras import Camera
 
 MAX_LISTED = 20
 """Problems spelled out in the error; the rest are counted."""

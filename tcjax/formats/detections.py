@@ -1,7 +1,7 @@
 """External 2-D joint detections (OpenPose, MMPose, ViTPose, …) in one file layout, for Tri-CPM.
 
 A user with a 2-D detector's output for a TotalCapture-layout capture feeds it to the
-triangulation (``tcjax.triangulation``) in place of the project's own CPM. One ``.npz`` per
+triangulation (``tcjax.streams.triangulation``) in place of the project's own CPM. One ``.npz`` per
 sequence and camera (docs/detections.md)::
 
     <root>/s<N>/<sequence>/cam<K>.npz
@@ -33,9 +33,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tcjax import files
 from tcjax.formats.totalcapture.errors import FormatError
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
+from tcjax.util import files
 
 PathLike = str | os.PathLike
 
@@ -179,7 +179,8 @@ def write_detections(path: PathLike, keypoints_FxJx3: np.ndarray, joints: Sequen
 def sequence_detections(root: PathLike, subject: int, sequence: str, cameras: Sequence[int],
                         frames_F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The detections of ``cameras`` (1-based) at video ``frames_F``, stacked for
-    ``tcjax.triangulation.triangulate``: uv ``(F, 21, C, 2)`` and confidence ``(F, 21, C)``; a
+    ``tcjax.streams.triangulation.triangulate``: uv ``(F, 21, C, 2)`` and confidence ``(F, 21, C)``;
+    a
     frame a camera's file lacks is undetected there. FormatError when a camera has no file."""
     frames_F = np.asarray(frames_F, np.int64)
     uv = np.full((len(frames_F), TOTALCAPTURE_21.num_joints, len(cameras), 2), np.nan, np.float32)

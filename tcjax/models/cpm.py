@@ -45,8 +45,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from tcjax import heatmaps
 from tcjax.models._checks import check_float
+from tcjax.streams import heatmaps
 
 # Wei et al. Fig. 2 at 368² crops (σ of the centre map: their code's 21 px).
 PAPER_SIZE = dict(

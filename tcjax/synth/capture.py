@@ -23,10 +23,9 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from tcjax import rotations
-from tcjax.cameras import Camera
 from tcjax.formats import totalcapture as tc
-from tcjax.progress import bar_options
+from tcjax.geometry import rotations
+from tcjax.geometry.cameras import Camera
 from tcjax.synth import imu_sim, photometry, render, seeding
 from tcjax.synth.imu_sim import ImuNoise
 from tcjax.synth.motion import (
@@ -39,6 +38,7 @@ from tcjax.synth.motion import (
 )
 from tcjax.synth.rig import make_rig
 from tcjax.synth.subjects import Subject, make_subjects
+from tcjax.util.progress import bar_options
 
 DEFAULT_FRAMES = 1200
 """Frames per take of the generator's default capture (20 s at 60 Hz; real TotalCapture takes

@@ -13,9 +13,9 @@ import cv2
 import jax
 import numpy as np
 
-from tcjax import cameras
 from tcjax.formats import totalcapture as tc
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry import cameras
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
 
 _project = jax.jit(cameras.project)
 

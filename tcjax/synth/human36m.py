@@ -33,12 +33,12 @@ import cv2
 import jax
 import numpy as np
 
-from tcjax import cameras as cameras_lib
-from tcjax.cameras import Camera
+from tcjax.data.protocol_h36m import ACTIONS, CAMERA_IDS, FPS, SUBJECTS
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
-from tcjax.protocol_h36m import ACTIONS, CAMERA_IDS, FPS, SUBJECTS
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.geometry.cameras import Camera
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
 from tcjax.synth import photometry, render, seeding
 from tcjax.synth.motion import Pose, capsule_endpoints, make_motion, pose_on_floor
 from tcjax.synth.subjects import Subject, make_subjects

@@ -1,17 +1,17 @@
 """Simulated Xsens IMUs: 13 sensors strapped on the bones of a synthetic subject.
 
-TotalCapture's convention (docs/conventions.md, tcjax.imu): the file stores ``q_imu`` (sensor →
-IMU world), and the bone's Vicon orientation is ``q_bone_world = q_ref ⊗ q_imu ⊗ conj(q_bone)``,
-with ``q_bone`` the sensor → bone mounting and ``q_ref`` the IMU world → Vicon world offset. So a
-sensor reads ``q_imu = conj(q_ref) ⊗ E_world ⊗ q_bone_world ⊗ q_bone ⊗ E_sensor``: ``E_world`` is
-the sensor fusion's error (roll/pitch about the horizontal axes, heading about Vicon +y: a slow
-part, a part that grows with the angular rate, the magnetic disturbance of the room, the gyro's
-residual heading drift), ``E_sensor`` the strap's soft-tissue motion on the bone (growing with the
-segment's acceleration) and a per-frame white noise. Every term is a parameter of ``ImuNoise``
-with its source; docs/synthetic_imu.md explains the model. Acceleration is the second derivative
-of the sensor's own world trajectory plus gravity's reaction (+9.81 m/s² up at rest), gyroscope
-the angular velocity, magnetometer a fixed world field; all three in the sensor frame, from the
-true orientation (the magnetometer channel does not see the room's disturbance).
+TotalCapture's convention (docs/conventions.md, tcjax.streams.imu): the file stores ``q_imu``
+(sensor → IMU world), and the bone's Vicon orientation is ``q_bone_world = q_ref ⊗ q_imu ⊗
+conj(q_bone)``, with ``q_bone`` the sensor → bone mounting and ``q_ref`` the IMU world → Vicon world
+offset. So a sensor reads ``q_imu = conj(q_ref) ⊗ E_world ⊗ q_bone_world ⊗ q_bone ⊗ E_sensor``:
+``E_world`` is the sensor fusion's error (roll/pitch about the horizontal axes, heading about Vicon
++y: a slow part, a part that grows with the angular rate, the magnetic disturbance of the room, the
+gyro's residual heading drift), ``E_sensor`` the strap's soft-tissue motion on the bone (growing
+with the segment's acceleration) and a per-frame white noise. Every term is a parameter of
+``ImuNoise`` with its source; docs/synthetic_imu.md explains the model. Acceleration is the second
+derivative of the sensor's own world trajectory plus gravity's reaction (+9.81 m/s² up at rest),
+gyroscope the angular velocity, magnetometer a fixed world field; all three in the sensor frame,
+from the true orientation (the magnetometer channel does not see the room's disturbance).
 
 Every noise term is bounded (``ImuNoise.orientation_error_bound_deg``) so tests can check the
 convention against the ground truth. The calibration written to the files differs from the true
@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import signal
 
-from tcjax import rotations
-from tcjax.skeleton import IMU_BONES, IMU_SITES, imu_joint_indices
+from tcjax.geometry import rotations
+from tcjax.geometry.skeleton import IMU_BONES, IMU_SITES, imu_joint_indices
 from tcjax.synth.checks import check_shape
 from tcjax.synth.motion import Pose
 from tcjax.synth.subjects import CAPSULE_NAMES, FORWARD, LEFT, RIGHT, UP, Subject

@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tcjax import rotations
-from tcjax.kinematics import forward_kinematics_frames
-from tcjax.skeleton import REST_ROOT_ROTATION, TOTALCAPTURE_21, Skeleton
+from tcjax.geometry import rotations
+from tcjax.geometry.kinematics import forward_kinematics_frames
+from tcjax.geometry.skeleton import REST_ROOT_ROTATION, TOTALCAPTURE_21, Skeleton
 from tcjax.synth.checks import check_shape
 from tcjax.synth.subjects import FOOT_CAPSULES, FORWARD, RIGHT, UP, Body
 

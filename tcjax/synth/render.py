@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tcjax import cameras
-from tcjax.cameras import Camera
+from tcjax.geometry import cameras
+from tcjax.geometry.cameras import Camera
 from tcjax.synth.checks import check_shape
 from tcjax.synth.photometry import Lighting, LitPlates, finish_frame
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from tcjax import cameras
-from tcjax.cameras import Camera
+from tcjax.geometry import cameras
+from tcjax.geometry.cameras import Camera
 
 FULL_WIDTH, FULL_HEIGHT = 1920, 1080
 """TotalCapture's image size, which the intrinsics below refer to."""

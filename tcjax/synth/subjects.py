@@ -1,9 +1,9 @@
 """Synthetic subjects: per-subject bone lengths, limb girth and clothing, drawn from a seed.
 
-A subject is the TotalCapture 21-joint tree (``tcjax.skeleton.TOTALCAPTURE_21``) with its own rest
-offsets, plus a volumetric body of K capsules hung on the joints. Each capsule end is a joint plus
-an offset in that joint's local frame (the rest frame of ``tcjax.skeleton``: +x the subject's left,
-−z up, +y forward), so the body follows any pose from forward kinematics.
+A subject is the TotalCapture 21-joint tree (``tcjax.geometry.skeleton.TOTALCAPTURE_21``) with its
+own rest offsets, plus a volumetric body of K capsules hung on the joints. Each capsule end is a
+joint plus an offset in that joint's local frame (the rest frame of ``tcjax.geometry.skeleton``: +x
+the subject's left, −z up, +y forward), so the body follows any pose from forward kinematics.
 """
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ import dataclasses
 
 import numpy as np
 
-from tcjax.skeleton import TOTALCAPTURE_21, Skeleton
+from tcjax.geometry.skeleton import TOTALCAPTURE_21, Skeleton
 from tcjax.synth import seeding
 
-# Local-frame directions at rest (tcjax.skeleton): +x left, −z up, +y forward.
+# Local-frame directions at rest (tcjax.geometry.skeleton): +x left, −z up, +y forward.
 LEFT = np.array([1.0, 0.0, 0.0])
 UP = np.array([0.0, 0.0, -1.0])
 FORWARD = np.array([0.0, 1.0, 0.0])

@@ -1,9 +1,10 @@
-"""The PVH definition of tcjax.pvh (module docstring there), written plainly in NumPy float64.
+"""The PVH definition of tcjax.streams.pvh (module docstring there), written plainly in NumPy
+float64.
 
 Full grid, every voxel projected into every view, no bounds, no blocks: the oracle of the tests and
 the baseline of ``benchmarks/pvh_bench.py``. Cameras are the dict of stacked NumPy arrays that
-``tcjax.cameras.camera_to_dict`` returns (fx, fy, cx, cy (C,), dist (C, 5), R (C, 3, 3), t (C, 3),
-width, height). It processes the grid in x-slabs only to bound memory.
+``tcjax.geometry.cameras.camera_to_dict`` returns (fx, fy, cx, cy (C,), dist (C, 5), R (C, 3, 3), t
+(C, 3), width, height). It processes the grid in x-slabs only to bound memory.
 """
 
 from __future__ import annotations

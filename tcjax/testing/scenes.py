@@ -1,8 +1,9 @@
 """Synthetic capture scenes in NumPy: a ring of cameras and performers made of capsules.
 
-Cameras come as the stacked dict of ``tcjax.cameras.camera_to_dict`` (fx, fy, cx, cy, dist, R, t,
-width, height); ``tcjax.cameras.camera_from_dict`` turns them into a ``Camera``. Mattes are
-rendered exactly per pixel ray (OpenCV undistortion), so the visual hull of the scene is known.
+Cameras come as the stacked dict of ``tcjax.geometry.cameras.camera_to_dict`` (fx, fy, cx, cy, dist,
+R, t, width, height); ``tcjax.geometry.cameras.camera_from_dict`` turns them into a ``Camera``.
+Mattes are rendered exactly per pixel ray (OpenCV undistortion), so the visual hull of the scene is
+known.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Forward kinematics written plainly in NumPy: a loop over the joints, parents before children.
 
-The recursion of docs/conventions.md, independent of ``tcjax.kinematics`` (a ``lax.scan``):
+The recursion of docs/conventions.md, independent of ``tcjax.geometry.kinematics`` (a ``lax.scan``):
 
     R_global[root] = R_local[root],            p[root] = root_position
     R_global[j] = R_global[parent] · R_local[j], p[j] = p[parent] + R_global[parent] · offsets[j]

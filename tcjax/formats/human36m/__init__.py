@@ -10,7 +10,7 @@ release, its pitfalls, and what is unsure.
 Modules: ``layout`` (names, renames, known corrupt files, ``index_release``), ``poses`` (the
 D3_Positions .cdf), ``masks`` (the ground_truth_bs .mat), ``calibration`` (the camera JSON),
 ``world`` (mm, +z up → m, +y up). Every reader raises ``FormatError`` naming the file (and the
-variable, frame or JSON line); every writer writes atomically (``tcjax.files``).
+variable, frame or JSON line); every writer writes atomically (``tcjax.util.files``).
 """
 
 from tcjax.formats.human36m.calibration import (

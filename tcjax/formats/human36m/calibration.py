@@ -27,12 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from tcjax import cameras as cameras_lib
-from tcjax import files
+from tcjax.data.protocol_h36m import CAMERA_IDS
 from tcjax.formats.human36m.world import H36M_TO_WORLD, MM
 from tcjax.formats.totalcapture.calibration import ROTATION_TOLERANCE
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
-from tcjax.protocol_h36m import CAMERA_IDS
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.util import files
 
 RELEASE_IMAGE_HW: Mapping[str, tuple[int, int]] = {
     "54138969": (1002, 1000), "55011271": (1000, 1000),

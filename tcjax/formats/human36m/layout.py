@@ -27,8 +27,8 @@ import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from tcjax.data.protocol_h36m import ACTIONS, CAMERA_IDS, SUBJECTS, sequence_label
 from tcjax.formats.totalcapture.errors import PathLike
-from tcjax.protocol_h36m import ACTIONS, CAMERA_IDS, SUBJECTS, sequence_label
 
 RENAMES: Mapping[str, str] = {"TakingPhoto": "Photo", "WalkingDog": "WalkDog"}
 """Action spellings of some subjects (S1's stems) → the canonical ``ACTIONS`` name."""

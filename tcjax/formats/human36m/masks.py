@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tcjax import files
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
+from tcjax.util import files
 
 MASK_KEY = "Masks"
 

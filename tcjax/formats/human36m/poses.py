@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tcjax import files
 from tcjax.formats.human36m.world import points_from_world, points_to_world
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
+from tcjax.util import files
 
 POSE_VARIABLE = "Pose"
 NUM_POSE_JOINTS = 32

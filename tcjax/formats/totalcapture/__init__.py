@@ -17,7 +17,7 @@ Modules (import the names from this package; the split is for reading):
   align        cutting streams of different lengths to one (align_streams)
 
 Every writer writes to a temporary name in the destination directory and renames it into place
-(``tcjax.files``), so a crash never leaves a half-written file; numbers are written with 9
+(``tcjax.util.files``), so a crash never leaves a half-written file; numbers are written with 9
 significant digits, so that float32 arrays survive a round trip exactly. Readers check what
 the syntax cannot: unit quaternions (``QUAT_NORM_TOLERANCE``, renormalised beyond
 ``QUAT_EXACT_EPS``), proper camera rotations (``ROTATION_TOLERANCE``), and videos that decode

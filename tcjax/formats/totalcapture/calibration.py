@@ -13,8 +13,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tcjax import files
-from tcjax.cameras import Camera
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
 from tcjax.formats.totalcapture.text import (
     NUM,
@@ -24,6 +22,8 @@ from tcjax.formats.totalcapture.text import (
     parse_int,
     read_lines,
 )
+from tcjax.geometry.cameras import Camera
+from tcjax.util import files
 
 # OpenCV's (k1, k2, p1, p2, k3) positions of TotalCapture's radial terms of order 1, 2, 3.
 _RADIAL_SLOTS = (0, 1, 4)

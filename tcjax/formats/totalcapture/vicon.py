@@ -16,7 +16,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tcjax import files
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
 from tcjax.formats.totalcapture.text import (
     NUM,
@@ -30,7 +29,8 @@ from tcjax.formats.totalcapture.text import (
     wxyz_to_xyzw,
     xyzw_to_wxyz,
 )
-from tcjax.skeleton import TOTALCAPTURE_21
+from tcjax.geometry.skeleton import TOTALCAPTURE_21
+from tcjax.util import files
 
 INCH_M = 0.0254
 """Metres per inch: Vicon positions are stored in inches."""

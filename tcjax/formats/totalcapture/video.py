@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tcjax import files
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
+from tcjax.util import files
 
 
 def _open_video(path: PathLike) -> cv2.VideoCapture:

@@ -22,7 +22,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from tcjax import files
 from tcjax.formats.totalcapture.errors import FormatError, PathLike
 from tcjax.formats.totalcapture.text import (
     NUM,
@@ -37,7 +36,8 @@ from tcjax.formats.totalcapture.text import (
     wxyz_to_xyzw,
     xyzw_to_wxyz,
 )
-from tcjax.skeleton import IMU_SITES
+from tcjax.geometry.skeleton import IMU_SITES
+from tcjax.util import files
 
 XSENS_SITES: tuple[str, ...] = tuple(IMU_SITES)
 """The 13 IMU names, in the order the sensor and calibration files store them."""

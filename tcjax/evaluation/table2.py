@@ -3,8 +3,9 @@
 Trumble et al. (BMVC 2017) §4.1 train the vision stream alone on S1, S5, S6, S7, S8 of
 Human3.6M (which has no IMUs) and test on S9 and S11, reporting the mean Euclidean joint error
 over the 17 joints per action. ``action_table`` scores every present stream in that layout
-(``COLUMNS``: the 15 actions, then ``mean``), from the predictions file that ``tcjax.pipeline``
-writes for an action dataset (``predictions/test.npz`` with an ``action`` array).
+(``COLUMNS``: the 15 actions, then ``mean``), from the predictions file that
+``tcjax.training.pipeline`` writes for an action dataset (``predictions/test.npz`` with an
+``action`` array).
 
 ``mean`` is the mean of the action columns that have frames, each action weighing the same,
 as the paper's mean row is: its Tri-CPM row's cells average to its 124.0 mm. (Its PVH-TSP cells
@@ -12,7 +13,8 @@ average to 88.0 mm, where it prints 87.3; we copy its numbers as printed.) A fra
 would weigh the long actions more.
 
 The claim (``claims``): PVH-TSP beats PVH on the test frames, with the 95 % bootstrap interval
-over whole test takes of ``tcjax.scoring``; and each learned stream against the mean pose.
+over whole test takes of ``tcjax.evaluation.scoring``; and each learned stream against the mean
+pose.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from tcjax import metrics, protocol_h36m, scoring, tables
-from tcjax.tables import STREAM_NAMES
+from tcjax.data import protocol_h36m
+from tcjax.evaluation import scoring, tables
+from tcjax.evaluation.tables import STREAM_NAMES
+from tcjax.geometry import metrics
 
 ACTIONS: tuple[str, ...] = protocol_h36m.ACTIONS
 """Human3.6M's 15 actions by their canonical names (the builder's ``action``), in Table 2's

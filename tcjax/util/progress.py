@@ -19,7 +19,8 @@ LOG_INTERVAL_S = 30.0
 
 AS_LOG_ENV = "TCJAX_BARS_AS_LOG"
 """Set (to 1) in the environment, bars redraw as in a log even on a terminal: what processes
-that share one terminal do (tcjax.concurrent_runs), whose bars would overwrite each other."""
+that share one terminal do (tcjax.training.concurrent_runs), whose bars would overwrite each
+other."""
 
 
 def is_terminal(stream: TextIO | None) -> bool:

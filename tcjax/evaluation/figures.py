@@ -2,11 +2,12 @@
 frames, and a PVH volume's max-projections with the joints on it.
 
 Each ``plot_*`` / ``draw_*`` function takes arrays and an output path, writes a PNG atomically
-(``tcjax.files``) and returns the path; each ``*_figure`` function returns the figure a ``plot_*``
-saves, with its axes, for a reader (or a test) to inspect. Figures use matplotlib's object API
-with the Agg canvas (no pyplot, no ``matplotlib.use``: nothing global changes); frames use OpenCV
-and are written pixel for pixel, so a joint lands exactly where ``tcjax.cameras.project`` puts it.
-Colours are fixed per stream (``STREAM_COLOURS``), so one stream looks the same in every picture.
+(``tcjax.util.files``) and returns the path; each ``*_figure`` function returns the figure a
+``plot_*`` saves, with its axes, for a reader (or a test) to inspect. Figures use matplotlib's
+object API with the Agg canvas (no pyplot, no ``matplotlib.use``: nothing global changes); frames
+use OpenCV and are written pixel for pixel, so a joint lands exactly where
+``tcjax.geometry.cameras.project`` puts it. Colours are fixed per stream (``STREAM_COLOURS``), so
+one stream looks the same in every picture.
 """
 
 from __future__ import annotations
@@ -22,10 +23,11 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from tcjax import files, metrics
-from tcjax.cameras import Camera, num_cameras, project, scale_image
-from tcjax.skeleton import TOTALCAPTURE_21, validate_parents
-from tcjax.tables import STREAM_NAMES, STREAMS, check_joints, check_predictions
+from tcjax.evaluation.tables import STREAM_NAMES, STREAMS, check_joints, check_predictions
+from tcjax.geometry import metrics
+from tcjax.geometry.cameras import Camera, num_cameras, project, scale_image
+from tcjax.geometry.skeleton import TOTALCAPTURE_21, validate_parents
+from tcjax.util import files
 
 # matplotlib's tab10, one colour per stream (RGB hex); the mean-pose floor in tab10's grey, so
 # it reads as a reference rather than one more method.
@@ -498,7 +500,7 @@ def draw_detections_on_frames(
     """One frame's 2-D detections on each of its C views, in a row of tiles (a PNG).
 
     ``uv_CxJx2``: full-image pixels (u = column, v = row; pixel centres at integers, as
-    ``tcjax.cameras.project``); ``confidence_CxJ`` in [0, 1] (the disc's size);
+    ``tcjax.geometry.cameras.project``); ``confidence_CxJ`` in [0, 1] (the disc's size);
     ``inliers_CxJ``: the views the triangulation kept per joint (``Triangulation.inliers``):
     kept detections are green circles, rejected ones red crosses, and a view with none kept is
     labelled REJECTED. ``labels_C``: each tile's text (default ``cam 1``…). Each frame is

@@ -1,7 +1,7 @@
 """Scoring a workdir's test predictions: Table 3 on 21 and 16 joints, extra metrics, the claims.
 
-The predictions are what ``tcjax.pipeline`` writes, ``<workdir>/predictions/test.npz`` (else
-``test_seen.npz`` and ``test_unseen.npz`` together): per frame ``subject``, ``sequence``,
+The predictions are what ``tcjax.training.pipeline`` writes, ``<workdir>/predictions/test.npz``
+(else ``test_seen.npz`` and ``test_unseen.npz`` together): per frame ``subject``, ``sequence``,
 ``frame``, the ground truth ``joints`` and one array per trained stream (``tables.STREAMS``),
 world metres. A stream whose stage was not trained is absent from the file; it is left out of
 every table, with a logged line naming the stage to train.
@@ -9,8 +9,8 @@ every table, with a logged line naming the stage to train.
 Scored frames: those of the table's test sequences where the truth and every present stream are
 finite (a lost IMU frame has no FK estimate); all streams are scored on the same frames, so rows
 compare. The frames left out are counted in the log and in the extra metrics. Seen subjects are
-the protocol's (``tcjax.protocol.SEEN_SUBJECTS``); the others are unseen. Only this scorer (via
-``tcjax.metrics`` and ``tcjax.tables``) reads the ground truth.
+the protocol's (``tcjax.data.protocol.SEEN_SUBJECTS``); the others are unseen. Only this scorer (via
+``tcjax.geometry.metrics`` and ``tcjax.evaluation.tables``) reads the ground truth.
 
 The claims (``CLAIMS``, ``claims.json``) are judged on the unseen subjects' scored frames, 21
 joints. Each has its difference ``margin_mm`` = baseline MPJPE − stream MPJPE (mm) and a 95 %
@@ -36,10 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from tcjax import metrics, tables
-from tcjax.protocol import SEEN_SUBJECTS
-from tcjax.skeleton import EVAL_16, TOTALCAPTURE_21
-from tcjax.tables import STREAM_NAMES, STREAMS
+from tcjax.data.protocol import SEEN_SUBJECTS
+from tcjax.evaluation import tables
+from tcjax.evaluation.tables import STREAM_NAMES, STREAMS
+from tcjax.geometry import metrics
+from tcjax.geometry.skeleton import EVAL_16, TOTALCAPTURE_21
 
 logger = logging.getLogger(__name__)
 

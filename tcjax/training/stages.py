@@ -10,7 +10,7 @@ Streams are per-frame joint estimates ``(N, J, 3)`` in world metres:
   mean_pose  the training frames' mean of ``joints − centre``, placed at the frame's volume
            centre (no training: the floor any learned stream must beat).
   tri_cpm  Tri-CPM (§4.1): the CPM's 2-D joints in every view's crop, triangulated with the
-           sigmoid rejection (tcjax.triangulation).
+           sigmoid rejection (tcjax.streams.triangulation).
   tri_cpm_tsp  the TemporalLSTM's estimate from a look-back window of ``tri_cpm``.
   fused_tricpm  the fusion layer's estimate from ``tri_cpm_tsp`` and ``imu_tsp`` (ours: the
            paper fuses PVH-TSP only).
@@ -20,7 +20,7 @@ dataset's examples, ``source``: volumes, or the ``crops`` config's per-view crop
 one. ``section`` names the run's config section; ``selector`` the name that ``config.stages``
 selects it by: ``pvh``, ``lstm`` (both of the paper's LSTMs), ``fusion``, and ``tricpm`` (the
 CPM, its LSTM and its fusion). Networks regress joints relative to the frame's volume centre
-(see tcjax.input).
+(see tcjax.data.input).
 """
 
 from __future__ import annotations
@@ -35,9 +35,10 @@ import ml_collections
 import optax
 from flax import nnx
 
-from tcjax import heatmaps, models, pvh, tricpm
-from tcjax.rotations import vertical_rotation
-from tcjax.trainer import Batch, PredictFn, Task
+from tcjax import models
+from tcjax.geometry.rotations import vertical_rotation
+from tcjax.streams import heatmaps, pvh, tricpm
+from tcjax.training.trainer import Batch, PredictFn, Task
 
 
 class Stream(enum.StrEnum):
@@ -115,7 +116,7 @@ def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "p
     ``config.pvh``.
 
     Training augments each volume and its targets together, in one trilinear resampling
-    (``tcjax.pvh.rotate_about_vertical``):
+    (``tcjax.streams.pvh.rotate_about_vertical``):
     - a turn θ ∈ [0, 2π) about the vertical (``section.rotate``, the paper's);
     - a scale drawn uniformly from [1 − ``scale_jitter``, 1 + ``scale_jitter``] about the floor
       below the centre (``section.scale_jitter``, ours; 0 is off): a taller or shorter performer
@@ -125,8 +126,8 @@ def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "p
 
     With ``section.canonical_heading`` (ours; off is the paper's) every prediction, in training
     and after, first turns the volume by its torso's principal heading
-    (``tcjax.pvh.principal_heading`` over ``section.heading_band_m``), so the ConvNet sees each
-    performer facing ±z, and turns its joints back: it learns the pose and which way is front,
+    (``tcjax.streams.pvh.principal_heading`` over ``section.heading_band_m``), so the ConvNet sees
+    each performer facing ±z, and turns its joints back: it learns the pose and which way is front,
     not every heading. The turn augmentation then changes little but the resampling.
     """
     shift_m = tuple(float(v) for v in section.shift_m)
@@ -200,15 +201,15 @@ def cpm_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "c
     """The CPM (Wei et al. 2016) on per-view crops, and Tri-CPM's 3-D joints from it;
     ``section`` is ``config.cpm``.
 
-    Training records are single views (``tcjax.input.CropViewSource``): ``crop`` ``(B, S, S,
+    Training records are single views (``tcjax.data.input.CropViewSource``): ``crop`` ``(B, S, S,
     3)`` uint8 and the ground truth's ``uv`` ``(B, J, 2)`` crop pixels and ``visible`` ``(B,
     J)``; the loss is every stage's squared error against Gaussian belief maps of
-    ``sigma_px`` (intermediate supervision, tcjax.heatmaps). Evaluation records are whole frames
-    (``tcjax.input.CropFrameSource``): the C views' crops, their boxes and cameras and the
-    volume centre. ``infer`` decodes each view's last-stage maps into joints (crop pixels,
+    ``sigma_px`` (intermediate supervision, tcjax.streams.heatmaps). Evaluation records are whole
+    frames (``tcjax.data.input.CropFrameSource``): the C views' crops, their boxes and cameras and
+    the volume centre. ``infer`` decodes each view's last-stage maps into joints (crop pixels,
     confidence), maps them into the full image and triangulates them with the sigmoid
-    rejection (``a``, ``b``; tcjax.triangulation), giving joints ``(B, J, 3)`` relative to the
-    centre, as every other task's: so validation picks the checkpoint by 3-D MPJPE, and its
+    rejection (``a``, ``b``; tcjax.streams.triangulation), giving joints ``(B, J, 3)`` relative to
+    the centre, as every other task's: so validation picks the checkpoint by 3-D MPJPE, and its
     estimates feed the pipeline as any stream's. A joint fewer than two views agree on is put
     at the volume centre (its error counts in full).
     """

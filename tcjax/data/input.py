@@ -33,11 +33,12 @@ import grain
 import numpy as np
 import tensorflow_datasets as tfds
 
-from tcjax import files, protocol
+from tcjax.data import protocol
+from tcjax.util import files
 
-# The keys tcjax.input reads from every example; their shapes and dtypes are
-# tcjax.protocol.example_spec's (the code's copy of docs/conventions.md), checked by kind because
-# tfds returns scalars as Python numbers. J is the dataset's (the example's ``joints``).
+# The keys tcjax.data.input reads from every example; their shapes and dtypes are
+# tcjax.data.protocol.example_spec's (the code's copy of docs/conventions.md), checked by kind
+# because tfds returns scalars as Python numbers. J is the dataset's (the example's ``joints``).
 _READ_KEYS = ("subject", "frame", "num_frames", "volume_centre", "volume_extent", "joints")
 IMU_KEYS = ("imu_quat_wxyz", "imu_bone_wxyz", "imu_ref_wxyz", "bone_offsets")
 """What the IMU stream reads: a dataset has all of them (TotalCapture) or none (Human3.6M, whose
@@ -60,7 +61,8 @@ def has_imu(example: Mapping[str, Any]) -> bool:
 def check_example(example: Mapping[str, Any], *, with_volume: bool = True) -> None:
     """Raises ValueError naming the key, expected and actual shape/dtype of a malformed example.
 
-    Checks the keys tcjax.input reads (and ``volume`` when ``with_volume``) against the dataset's
+    Checks the keys tcjax.data.input reads (and ``volume`` when ``with_volume``) against the
+    dataset's
     spec: shapes exactly, dtypes by kind (integer, floating); J is the example's. The IMU keys
     are checked when the example has any of them (then it must have all), ``action`` and
     ``subaction`` likewise.
@@ -340,7 +342,7 @@ def training_batches(
     function of (source, seed, k), so a run resumed at step k reads exactly the batches an
     uninterrupted one would: the data position needs no state of its own. With several JAX
     processes each reads only the rows of batch k that its devices hold (``rows``, from
-    tcjax.distributed.local_rows): the global batch is the one-process batch, whatever the
+    tcjax.training.distributed.local_rows): the global batch is the one-process batch, whatever the
     number of processes. (Grain's ShardByJaxProcess would give each process a shuffle of its own
     share of the records instead, so the global batch would change with the process count.)
     """
@@ -501,7 +503,7 @@ def cache_frames(
     Skipped when the cache already holds them; the ``frame`` array is written last, so its
     presence marks a complete pass. A cache with another number of frames than ``source`` was
     made from other data: ValueError naming the directory. (Which dataset made a workdir's
-    caches is checked by its fingerprint, tcjax.workdir.)
+    caches is checked by its fingerprint, tcjax.training.workdir.)
     """
     if cache.has("frame"):
         if len(cache) != len(source):

@@ -1,14 +1,14 @@
 """Tri-CPM (the paper's §4.1): a CPM's 2-D joints in every view's crop, triangulated into 3-D.
 
-Pure functions of one batch, shared by the CPM's task (tcjax.stages: its evaluation pass) and
-the evaluation's pictures (tcjax.evaluate):
+Pure functions of one batch, shared by the CPM's task (tcjax.training.stages: its evaluation pass)
+and the evaluation's pictures (tcjax.evaluate):
 
 1. :func:`detect`: the model's last-stage belief maps of each view's crop decoded into joints
-   (crop pixels and confidence, tcjax.heatmaps) and mapped into the full image through the
+   (crop pixels and confidence, tcjax.streams.heatmaps) and mapped into the full image through the
    crop's box ``(x0, y0, side)``;
 2. :func:`triangulate_frames`: each frame's C views triangulated with the sigmoid rejection
    ``E = 1 / (1 + exp(a·x + b))`` on re-projection errors x in full-image pixels
-   (tcjax.triangulation), through the cameras the examples carry (tcjax.protocol);
+   (tcjax.streams.triangulation), through the cameras the examples carry (tcjax.data.protocol);
 3. :func:`joints_from_views`: world joints relative to the volume centre, a joint that fewer
    than two views agree on put at the centre (its error counts in full, and nothing is NaN
    downstream).
@@ -21,9 +21,9 @@ from collections.abc import Callable, Mapping
 import jax
 import jax.numpy as jnp
 
-from tcjax import heatmaps, triangulation
-from tcjax.cameras import Camera
-from tcjax.triangulation import Triangulation
+from tcjax.geometry.cameras import Camera
+from tcjax.streams import heatmaps, triangulation
+from tcjax.streams.triangulation import Triangulation
 
 
 def cameras_of_batch(batch: Mapping[str, jax.Array]) -> Camera:

@@ -22,7 +22,8 @@ Definition (the NumPy oracle ``tcjax/testing/pvh_numpy.py`` implements exactly t
    ``out = A ⊗ A ⊗ A · occupancy``
    with ``A = gaussian_downsample_matrix(...)``.
 
-Fast path (``method="sparse"``, the default; ``tcjax.pvh_sparse``) — exact up to one documented
+Fast path (``method="sparse"``, the default; ``tcjax.streams.pvh_sparse``) — exact up to one
+documented
 approximation: interval bounds of each view's log factor over 16³ blocks and 4³ sub-blocks, from
 summed-area tables of the mattes' exact 0 and 1 regions, leave only the (sub-block, view) pairs
 that are not constant to be sampled voxel by voxel. A (sub-)block certainly ``≤ skip_below``
@@ -50,10 +51,10 @@ import numpy as np
 from jax import lax
 from jax.typing import ArrayLike
 
-from tcjax import cameras as cm
-from tcjax import pvh_sparse
-from tcjax.pvh_sampling import log_occupancy
-from tcjax.rotations import vertical_rotation
+from tcjax.geometry import cameras as cm
+from tcjax.geometry.rotations import vertical_rotation
+from tcjax.streams import pvh_sparse
+from tcjax.streams.pvh_sampling import log_occupancy
 
 EPS = 1e-6
 OutsidePolicy = Literal["unknown", "empty"]
@@ -129,7 +130,7 @@ def gaussian_downsample_matrix(
 
 
 # ----------------------------------------------------------------------------------------------
-# The per-voxel definition (steps 2–3; the sampling itself is tcjax.pvh_sampling)
+# The per-voxel definition (steps 2–3; the sampling itself is tcjax.streams.pvh_sampling)
 # ----------------------------------------------------------------------------------------------
 
 

@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from tcjax import files
+from tcjax.util import files
 
 logger = logging.getLogger(__name__)
 
@@ -72,7 +72,7 @@ class MetricWriter:
     Opened at ``step`` (the restored checkpoint's, 0 for a fresh run), it first drops what an
     interrupted run logged after that step (see the module docstring). Close it (or use it as a
     context manager) to flush the event file. ``enabled=False`` (every process of a
-    multi-process run but process 0, tcjax.distributed) touches no file and writes nothing.
+    multi-process run but process 0, tcjax.training.distributed) touches no file and writes nothing.
     """
 
     def __init__(self, directory: Path, step: int = 0, enabled: bool = True):

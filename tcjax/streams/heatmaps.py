@@ -1,10 +1,10 @@
 """Belief maps for the CPM (Wei et al., CVPR 2016): Gaussian targets, the staged loss, decoding.
 
 Coordinates are ``(u, v)`` = (column, row) in pixels with **pixel centres at integers**: pixel
-``(0, 0)`` covers ``[-0.5, 0.5)²``, as ``tcjax.cameras`` (OpenCV) has it. A belief map of stride
-``s`` has cell ``(r, c)`` summarising the ``s × s`` crop pixels ``[c·s, (c+1)·s) × [r·s, (r+1)·s)``,
-so the cell's centre is at crop pixel ``(c·s + (s−1)/2, r·s + (s−1)/2)`` — where Wei et al.'s
-released code places its label Gaussians (``start = stride/2 − 0.5``). :func:`decode` inverts
+``(0, 0)`` covers ``[-0.5, 0.5)²``, as ``tcjax.geometry.cameras`` (OpenCV) has it. A belief map of
+stride ``s`` has cell ``(r, c)`` summarising the ``s × s`` crop pixels ``[c·s, (c+1)·s) × [r·s,
+(r+1)·s)``, so the cell's centre is at crop pixel ``(c·s + (s−1)/2, r·s + (s−1)/2)`` — where Wei et
+al.'s released code places its label Gaussians (``start = stride/2 − 0.5``). :func:`decode` inverts
 :func:`gaussian_targets` exactly (to float32 rounding) for peaks at least a cell inside the map.
 
 Maps are channels last, ``K = J + 1``: the J joints, then the background channel.
@@ -152,7 +152,8 @@ def crop_to_image(uv_crop_BxJx2: jax.Array, box_Bx3: jax.Array, crop_size: int) 
     x0:x0+side]`` (its top-left corner at ``(x0 − ½, y0 − ½)``; any float values, the same
     affine map) resized to ``crop_size`` × ``crop_size`` edge to edge (``jax.image.resize``,
     ``cv2.resize``: pixel areas onto pixel areas, not corner centres onto corner centres).
-    So ``x = x0 − ½ + (u + ½)·side/S``, as ``tcjax.cameras.scale_image`` maps principal points.
+    So ``x = x0 − ½ + (u + ½)·side/S``, as ``tcjax.geometry.cameras.scale_image`` maps principal
+    points.
     """
     x0y0_Bx1x2 = box_Bx3[..., None, :2]
     scale_Bx1x1 = box_Bx3[..., None, 2:3] / crop_size

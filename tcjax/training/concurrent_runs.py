@@ -3,10 +3,10 @@
     python -m tcjax.main --config=experiments/demo.py --workdir=work/demo --jobs=2
 
 A stage's runs (its fold runs and its run on all takes) never read each other's estimates, and
-a stage reads only the streams of the stages before it (tcjax.stages). So the runs of
-:func:`tcjax.pipeline.train_and_evaluate` form a graph: with ``jobs`` = N, N worker processes
-each take the next run whose prerequisites are trained (:func:`prerequisites`), stages that
-read only the data first and a stage's run on all takes before its fold runs
+a stage reads only the streams of the stages before it (tcjax.training.stages). So the runs of
+:func:`tcjax.training.pipeline.train_and_evaluate` form a graph: with ``jobs`` = N, N worker
+processes each take the next run whose prerequisites are trained (:func:`prerequisites`), stages
+that read only the data first and a stage's run on all takes before its fold runs
 (:func:`start_order`). Each worker is pinned to its own share of the
 CPU cores (:func:`core_slots`) and keeps its Python, JAX and compiled steps from one run to the
 next; a share of one core also tells XLA to use one thread (:data:`ONE_THREAD_XLA_FLAGS`): its
@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from tcjax import progress
+from tcjax.util import progress
 
 logger = logging.getLogger(__name__)
 
@@ -141,12 +141,13 @@ def start_order(runs: Sequence[Any], stage_of: Callable[[Any], str],
 def _serve(conn: Connection, cores: tuple[int, ...]) -> None:
     """A worker process: pinned to ``cores`` before anything of JAX runs (so that XLA's
     thread pool sees only them), it trains each payload it receives
-    (tcjax.pipeline.fit_run_in_process) and answers ``("ok", None)`` or ``("error", text)``;
+    (tcjax.training.pipeline.fit_run_in_process) and answers ``("ok", None)`` or ``("error",
+    text)``;
     ``None`` ends it."""
     os.sched_setaffinity(0, cores)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("tcjax").setLevel(logging.INFO)
-    from tcjax import pipeline  # here, after the pinning
+    from tcjax.training import pipeline  # here, after the pinning
     while (payload := conn.recv()) is not None:
         try:
             pipeline.fit_run_in_process(payload)
@@ -196,8 +197,8 @@ def train_concurrently(
     stages not among ``runs`` count as finished), in :func:`start_order` (``steps_of(run)``: its
     training steps). ``prepare(run)`` runs
     in this process first (the run's input estimates); ``payload(run)`` is sent to a worker,
-    which passes it to :func:`tcjax.pipeline.fit_run_in_process`; ``finished(run)`` is called
-    here when it succeeded. A worker keeps its Python, JAX and compiled steps from one run to
+    which passes it to :func:`tcjax.training.pipeline.fit_run_in_process`; ``finished(run)`` is
+    called here when it succeeded. A worker keeps its Python, JAX and compiled steps from one run to
     the next (a stage's fold runs and its full run share their compiled step). The first
     failure stops every worker and raises :class:`RunFailed` naming the run.
     """

@@ -7,7 +7,7 @@ re-projection error and a, b the confidence fall-off. Here, per point (a joint i
 
 1. Each view's detection ``uv`` (full-image pixels, distorted, as a detector sees the frame) is
    undistorted into normalised coordinates through that camera's own model
-   (``tcjax.cameras.undistort_points``). A view is usable where ``uv`` is finite and its
+   (``tcjax.geometry.cameras.undistort_points``). A view is usable where ``uv`` is finite and its
    confidence is above 0.
 2. Hypotheses: the point triangulated (weighted linear DLT, :func:`dlt`) from each pair of
    usable views in front of both cameras. Each is scored by the confidence-weighted soft inlier
@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from tcjax import cameras as cameras_lib
-from tcjax.cameras import Camera
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.geometry.cameras import Camera
 
 
 class Triangulation(NamedTuple):
@@ -141,7 +141,7 @@ def triangulate(cams: Camera, uv_xCx2: ArrayLike, confidence_xC: ArrayLike, *, a
     stacked ``cams`` with the sigmoid rejection (module docstring).
 
     Args:
-      cams: C cameras (``tcjax.cameras.stack_cameras``), C ≥ 2.
+      cams: C cameras (``tcjax.geometry.cameras.stack_cameras``), C ≥ 2.
       uv_xCx2: detections in full-image pixels (u = column, v = row), distorted; NaN: none.
       confidence_xC: each detection's confidence in [0, 1]; 0: none.
       a, b: the sigmoid ``E = 1 / (1 + exp(a·x + b))`` on pixel errors x; ``−b/a`` pixels is the

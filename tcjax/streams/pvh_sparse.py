@@ -1,19 +1,19 @@
-"""The PVH's exact coarse-to-fine fast path (``tcjax.pvh.pvh_volume(method="sparse")``).
+"""The PVH's exact coarse-to-fine fast path (``tcjax.streams.pvh.pvh_volume(method="sparse")``).
 
-Internal to ``tcjax.pvh``, whose docstring defines the volume this computes. The fine grid is cut
-into ``BLOCK``³ blocks (16³), those into ``SUB``³ sub-blocks (4³). For every (block, view), interval
-arithmetic on the projection (``cameras.box_pixel_bounds``) gives a pixel rectangle holding every
-bilinear tap of the block's voxel centres, and summed-area tables of per-cell counts (``CELL``² =
-8×8-pixel cells) of "matte > eps" and "matte < 1" say whether the matte is ≤ eps (factor exactly
-log eps) or ≥ 1 (factor exactly 0) over all of it: the view is then CONSTANT on the block, as it is
-on a block it does not see at all (the outside policy). A block whose views are all constant has a
-known occupancy and enters the output through the column sums of ``A``; the others are refined to
-sub-blocks, and only the (sub-block, view) pairs that are still not constant are sampled voxel by
-voxel, by the definition (``tcjax.pvh_sampling``). The one approximation: a (sub-)block whose
-occupancy is certainly ``≤ skip_below`` (some view is ≤ eps under all of it) while not known is
-read as 0, so the output differs from the definition by at most ``skip_below`` (weights are a mean)
-plus float32 rounding (~1e-6; 1.0e-6 measured at the benchmark's scale). Work is chunked in
-``lax.fori_loop``s with static shapes, so memory is bounded whatever the scene; mattes with no
+Internal to ``tcjax.streams.pvh``, whose docstring defines the volume this computes. The fine grid
+is cut into ``BLOCK``³ blocks (16³), those into ``SUB``³ sub-blocks (4³). For every (block, view),
+interval arithmetic on the projection (``cameras.box_pixel_bounds``) gives a pixel rectangle holding
+every bilinear tap of the block's voxel centres, and summed-area tables of per-cell counts
+(``CELL``² = 8×8-pixel cells) of "matte > eps" and "matte < 1" say whether the matte is ≤ eps
+(factor exactly log eps) or ≥ 1 (factor exactly 0) over all of it: the view is then CONSTANT on the
+block, as it is on a block it does not see at all (the outside policy). A block whose views are all
+constant has a known occupancy and enters the output through the column sums of ``A``; the others
+are refined to sub-blocks, and only the (sub-block, view) pairs that are still not constant are
+sampled voxel by voxel, by the definition (``tcjax.streams.pvh_sampling``). The one approximation: a
+(sub-)block whose occupancy is certainly ``≤ skip_below`` (some view is ≤ eps under all of it) while
+not known is read as 0, so the output differs from the definition by at most ``skip_below`` (weights
+are a mean) plus float32 rounding (~1e-6; 1.0e-6 measured at the benchmark's scale). Work is chunked
+in ``lax.fori_loop``s with static shapes, so memory is bounded whatever the scene; mattes with no
 exact 0/1 regions (raw soft mattes) degrade towards the dense cost, never to a wrong value.
 
 NaN in a matte never counts as flat, so it reaches the output through the per-voxel path.
@@ -31,8 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from tcjax import cameras as cm
-from tcjax.pvh_sampling import blend_log, view_taps
+from tcjax.geometry import cameras as cm
+from tcjax.streams.pvh_sampling import blend_log, view_taps
 
 BLOCK = 16  # coarse block edge, fine voxels
 SUB = 4  # sub-block edge, fine voxels (BLOCK // SUB sub-blocks per axis)
@@ -77,7 +77,7 @@ class BlockPlan:
 
 def block_plan(A_mxn: np.ndarray, voxel_size: float) -> BlockPlan:
     """The plan of a grid of n fine voxels of ``voxel_size`` metres per axis, down-sampled to m
-    by ``A_mxn`` (``tcjax.pvh.gaussian_downsample_matrix``)."""
+    by ``A_mxn`` (``tcjax.streams.pvh.gaussian_downsample_matrix``)."""
     m, n = A_mxn.shape
     nb = -(-n // BLOCK)
     n_pad = nb * BLOCK

@@ -6,18 +6,18 @@ the model, how a batch feeds it and which optimiser trains it. Every task is sco
 paper's Eq. 5, an L2 loss: squared error summed over x, y, z, averaged over batch and joints. A
 task whose network is trained on something else (the CPM's belief maps) gives its own ``loss``
 and an ``infer`` pass that turns its output into joints for validation and prediction. The
-paper's stages are tasks built in tcjax.stages.
+paper's stages are tasks built in tcjax.training.stages.
 
 A run's directory holds ``checkpoints/`` (orbax: the latest and the best by validation MPJPE),
-``metrics.jsonl`` and, with tensorboardX installed, ``tensorboard/`` (tcjax.metric_writer: one
-record per log interval, the interval's mean ``loss`` (m²), ``mpjpe_mm``, ``learning_rate`` (when
-the optimiser keeps it in its state) and ``examples_per_s``, and one per validation,
+``metrics.jsonl`` and, with tensorboardX installed, ``tensorboard/`` (tcjax.training.metric_writer:
+one record per log interval, the interval's mean ``loss`` (m²), ``mpjpe_mm``, ``learning_rate``
+(when the optimiser keeps it in its state) and ``examples_per_s``, and one per validation,
 ``val_mpjpe_mm``; a resumed run first drops the records of the steps it redoes).
 
 Randomness: a run gets (init, data, loop) keys; each step folds the step into the loop key, and
 batch k is a function of the data key and k, so resuming replays exactly.
 
-Many processes (tcjax.distributed): the mesh spans every process's devices and the step is
+Many processes (tcjax.training.distributed): the mesh spans every process's devices and the step is
 unchanged. Each process loads only the rows of global batch k that its devices hold, so batch k,
 and with it every step, is the same whatever the number of processes for one number of devices;
 predictions are gathered into every process; metrics are written by process 0, checkpoints by
@@ -44,10 +44,12 @@ from flax import nnx
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm import tqdm
 
-from tcjax import distributed, files, metrics, progress
-from tcjax import input as tcinput
-from tcjax.checkpoint import LayoutMismatchError, StageCheckpoints
-from tcjax.metric_writer import MetricWriter
+from tcjax.data import input as tcinput
+from tcjax.geometry import metrics
+from tcjax.training import distributed
+from tcjax.training.checkpoint import LayoutMismatchError, StageCheckpoints
+from tcjax.training.metric_writer import MetricWriter
+from tcjax.util import files, progress
 
 Batch = Mapping[str, jax.Array]
 # (model, batch, dropout key or None for evaluation) -> joints (B, J, 3), or, for a task with
@@ -124,7 +126,7 @@ def l2_loss(pred_BxJx3: jax.Array, target_BxJx3: jax.Array) -> jax.Array:
 def batch_mpjpe_mm(pred_BxJx3: jax.Array, target_BxJx3: jax.Array) -> jax.Array:
     """Mean per-joint position error (mm; inputs in metres) in jax, for the jitted step.
 
-    Outside jit the NumPy one, tcjax.metrics.mpjpe, scores (it computes in float64)."""
+    Outside jit the NumPy one, tcjax.geometry.metrics.mpjpe, scores (it computes in float64)."""
     return 1000.0 * jnp.mean(jnp.linalg.norm(pred_BxJx3 - target_BxJx3, axis=-1))
 
 
@@ -187,7 +189,7 @@ class Trainer:
         if self.task.loss is None:
             step_metrics["mpjpe_mm"] = batch_mpjpe_mm(pred, batch["targets"])
         # The rate this update used, where the optimiser keeps it in its state
-        # (optax.inject_hyperparams, as tcjax.stages builds them).
+        # (optax.inject_hyperparams, as tcjax.training.stages builds them).
         learning_rate = optax.tree_utils.tree_get(opt_state, "learning_rate")
         if learning_rate is not None:
             step_metrics["learning_rate"] = learning_rate

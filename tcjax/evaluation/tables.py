@@ -1,16 +1,16 @@
 """The paper's Table 3: MPJPE per stream on the seen and unseen test sequences, and its files.
 
 ``paper_table`` scores every stream in the layout of Trumble et al. (BMVC 2017) Table 3: MPJPE in
-mm (``tcjax.metrics``) on the test sequences walking2 (W2), freestyle3 (FS3) and acting3 (A3),
-split into seen subjects (S1–S3 by default) and unseen ones (all others), and a ``mean`` column:
-the frame-weighted mean over all test frames of the table (every frame counts once, so a long
-sequence weighs more than a short one — the paper's "mean" over the test set). A column with no
+mm (``tcjax.geometry.metrics``) on the test sequences walking2 (W2), freestyle3 (FS3) and acting3
+(A3), split into seen subjects (S1–S3 by default) and unseen ones (all others), and a ``mean``
+column: the frame-weighted mean over all test frames of the table (every frame counts once, so a
+long sequence weighs more than a short one — the paper's "mean" over the test set). A column with no
 frames is NaN; ``format_table`` shows it as ``–`` and ``metrics.json`` as ``null``.
 ``write_tables`` writes ``table.md``, ``table.csv`` and ``metrics.json``, each atomically
-(``tcjax.files``: a killed run never leaves half a file).
+(``tcjax.util.files``: a killed run never leaves half a file).
 
 The streams (``STREAMS``) and the input checks (``check_joints``, ``check_predictions``) are shared
-with the pictures of ``tcjax.figures``.
+with the pictures of ``tcjax.evaluation.figures``.
 """
 
 from __future__ import annotations
@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tcjax import files, metrics
+from tcjax.geometry import metrics
+from tcjax.util import files
 
 STREAMS: tuple[str, ...] = ("pvh", "pvh_tsp", "imu", "imu_tsp", "average", "fused", "tri_cpm",
                             "tri_cpm_tsp", "fused_tricpm", "mean_pose")

@@ -7,8 +7,8 @@ and ``q_ref`` (IMU-world relative to the Vicon world). The bone's global orienta
     q_bone_world = q_ref ⊗ q_imu ⊗ conj(q_bone)        (TotalCapture-Toolbox; wxyz, Hamilton)
 
 (:func:`bone_orientations`). An IMU measures the global rotation of its bone's START joint
-(``tcjax.skeleton.IMU_BONES``). :func:`imu_pose` then runs FK from the root: a measured joint
-takes its measured global rotation — its local rotation is ``R_global[parent]ᵀ R_measured``
+(``tcjax.geometry.skeleton.IMU_BONES``). :func:`imu_pose` then runs FK from the root: a measured
+joint takes its measured global rotation — its local rotation is ``R_global[parent]ᵀ R_measured``
 against the parent's FK rotation — and an unmeasured joint keeps a fixed local rotation
 (``rest_local``: identity by default, and ``REST_ROOT_ROTATION`` for an unmeasured root).
 
@@ -46,8 +46,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from tcjax import kinematics, rotations
-from tcjax.skeleton import REST_ROOT_ROTATION, TOTALCAPTURE_21, Skeleton, imu_joint_indices
+from tcjax.geometry import kinematics, rotations
+from tcjax.geometry.skeleton import REST_ROOT_ROTATION, TOTALCAPTURE_21, Skeleton, imu_joint_indices
 
 
 class ImuPose(NamedTuple):
@@ -158,10 +158,11 @@ def rotation_power(R_x3x3: ArrayLike, t: ArrayLike) -> jax.Array:
     """``R^t`` ``(..., 3, 3)``: the rotation a fraction ``t (...)`` of the way along the geodesic
     from identity to ``R`` (slerp from identity), ``exp(t · log R)``; shapes broadcast.
 
-    tcjax.rotations has no slerp or matrix power, so this is one, built from its
-    :func:`~tcjax.rotations.matrix_to_axis_angle` and :func:`~tcjax.rotations.axis_angle_to_matrix`.
-    The log takes the angle in [0, π]; at exactly π the geodesic is not unique. Powers of one
-    rotation commute, so ``R^a R^b = R^(a+b)``. NaN propagates.
+    tcjax.geometry.rotations has no slerp or matrix power, so this is one, built from its
+    :func:`~tcjax.geometry.rotations.matrix_to_axis_angle` and
+    :func:`~tcjax.geometry.rotations.axis_angle_to_matrix`. The log takes the angle in [0, π]; at
+    exactly π the geodesic is not unique. Powers of one rotation commute, so ``R^a R^b = R^(a+b)``.
+    NaN propagates.
     """
     t = jnp.asarray(t)
     return rotations.axis_angle_to_matrix(t[..., None] * rotations.matrix_to_axis_angle(R_x3x3))
@@ -297,8 +298,9 @@ def imu_estimates(frames: Mapping[str, ArrayLike], skeleton: Skeleton = TOTALCAP
 
     ``frames`` maps ``imu_quat_wxyz`` (N,S,4), ``imu_bone_wxyz`` (N,S,4), ``imu_ref_wxyz``
     (N,S,4), ``centre`` (N,3) metres and ``bone_offsets`` (N,J,3) metres to arrays that slice
-    along N (``tcjax.input.FrameArrays`` memory-maps them). Frames are solved ``chunk`` at a time,
-    the last chunk padded by repeating its last frame, so one compiled shape serves every split.
+    along N (``tcjax.data.input.FrameArrays`` memory-maps them). Frames are solved ``chunk`` at a
+    time, the last chunk padded by repeating its last frame, so one compiled shape serves every
+    split.
 
     IMUs measure no position, so the pose is placed by the frame's volume centre, the performer
     centre found from the PVH without ground truth (the paper does not say how). That centre is
@@ -308,7 +310,7 @@ def imu_estimates(frames: Mapping[str, ArrayLike], skeleton: Skeleton = TOTALCAP
     208 mm per subject). On the demo, placing the joint mean cut the IMU stream's MPJPE from 79
     to 50 mm on seen and from 126 to 97 mm on unseen subjects. Each frame uses its subject's rest
     offsets. Frames with a lost sensor (NaN) give NaN in the joints below it, which
-    :func:`tcjax.input.finite_rows` leaves out of training. ``spine`` is :func:`imu_pose`'s
+    :func:`tcjax.data.input.finite_rows` leaves out of training. ``spine`` is :func:`imu_pose`'s
     (``config.imu.spine``): ``'fixed'``, the paper's, or ``'spread'``.
     """
     if placement not in CENTRE_PLACEMENTS:

@@ -1,7 +1,7 @@
 """Training on many JAX processes (multi-controller JAX): start-up, who writes, who reads what.
 
-Every process runs the same program on its own devices; :func:`tcjax.trainer.make_mesh` lays
-all processes' devices on one ``data`` axis, and the jitted step is the one-process step. What
+Every process runs the same program on its own devices; :func:`tcjax.training.trainer.make_mesh`
+lays all processes' devices on one ``data`` axis, and the jitted step is the one-process step. What
 changes is around it:
 
 * **Start-up.** :func:`initialize` calls ``jax.distributed.initialize`` when the launcher says

@@ -29,8 +29,8 @@ from typing import Any
 import ml_collections
 import numpy as np
 
-from tcjax import files
-from tcjax.stages import STAGES
+from tcjax.training.stages import STAGES
+from tcjax.util import files
 
 FILENAME = "fingerprint.json"
 

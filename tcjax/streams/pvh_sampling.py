@@ -1,8 +1,8 @@
-"""How the views of a PVH read their mattes at world points: steps 2–3 of ``tcjax.pvh``.
+"""How the views of a PVH read their mattes at world points: steps 2–3 of ``tcjax.streams.pvh``.
 
-Internal to ``tcjax.pvh`` (and its fast path ``tcjax.pvh_sparse``): one view's bilinear taps at
-projected points, the log factor it contributes, and the sum of those over views. Mattes are
-float32 in [0, 1], flattened over (C, H, W); points are world metres.
+Internal to ``tcjax.streams.pvh`` (and its fast path ``tcjax.streams.pvh_sparse``): one view's
+bilinear taps at projected points, the log factor it contributes, and the sum of those over views.
+Mattes are float32 in [0, 1], flattened over (C, H, W); points are world metres.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from tcjax import cameras as cm
+from tcjax.geometry import cameras as cm
 
 
 class Taps(NamedTuple):

@@ -1,16 +1,18 @@
-"""The paper's pipeline: the runs of tcjax.stages trained in order, each on its streams' estimates.
+"""The paper's pipeline: the runs of tcjax.training.stages trained in order, each on its streams'
+estimates.
 
-:func:`train_and_evaluate` walks :data:`tcjax.stages.STAGES`: a stage trains on the streams it
-reads, taken from the best checkpoints of the runs that write them, and its own best checkpoint
+:func:`train_and_evaluate` walks :data:`tcjax.training.stages.STAGES`: a stage trains on the streams
+it reads, taken from the best checkpoints of the runs that write them, and its own best checkpoint
 then writes its stream on every split.
 
-Honest inputs (tcjax.folds): validation is by whole held-out takes (``data.val_rule``), and with
-``data.folds`` = K ≥ 2 every stage whose stream another stage reads (pvh, both LSTMs) is
+Honest inputs (tcjax.training.folds): validation is by whole held-out takes (``data.val_rule``), and
+with ``data.folds`` = K ≥ 2 every stage whose stream another stage reads (pvh, both LSTMs) is
 cross-fitted: besides the run on all training takes, K fold runs each train without one fold of
 takes and predict it. On the training split a stream is then out-of-fold (no model predicts a
 take it trained on), on validation takes and evaluation splits it is the full run's. The
 fusion layer's stream is read by nothing, so it trains once. A fold run trains for its stage's
-steps scaled by ``data.fold_steps`` (tcjax.folds.fold_num_steps: by default (K−1)/K of them).
+steps scaled by ``data.fold_steps`` (tcjax.training.folds.fold_num_steps: by default (K−1)/K of
+them).
 
 Workdir layout (``<stage>`` is one of pvh, lstm_pvh, lstm_imu, fusion; a run ``<run>`` is
 ``<stage>``, trained on all training takes, or ``<stage>/fold<k>``)::
@@ -29,7 +31,8 @@ Workdir layout (``<stage>`` is one of pvh, lstm_pvh, lstm_imu, fusion; a run ``<
   <workdir>/predictions/<split>.npz             every stream on the evaluation splits, world m
   <workdir>/summary.json                        per run: best step and validation MPJPE (mm)
   <workdir>/fingerprint.json                    the dataset and config that made all of the
-                                                above (tcjax.workdir); another one is refused
+                                                above (tcjax.training.workdir); another one is
+                                                refused
 
 Before anything is written the config is checked (:func:`check_config`), the dataset opened
 and the workdir's fingerprint compared, so a bad value, a missing dataset or a workdir made
@@ -38,14 +41,15 @@ from other data leaves nothing behind.
 Validation rows pick every run's best checkpoint and are never trained on.
 
 On a CPU machine ``jobs`` > 1 trains the runs that do not read each other at once, in worker
-processes on their own cores (tcjax.concurrent_runs); the workdir and its files are the same.
+processes on their own cores (tcjax.training.concurrent_runs); the workdir and its files are the
+same.
 
-Many JAX processes (tcjax.distributed): every process walks the same runs; process 0 alone
+Many JAX processes (tcjax.training.distributed): every process walks the same runs; process 0 alone
 writes the files above, and the others wait for what they then read.
 
 Randomness: the config's seed is split once into init, data and loop keys; each run folds in its
-stage's position in STAGES, and a fold run then its fold's number plus one (see tcjax.trainer
-for the steps).
+stage's position in STAGES, and a fold run then its fold's number plus one (see
+tcjax.training.trainer for the steps).
 """
 
 from __future__ import annotations
@@ -65,12 +69,15 @@ import jax
 import ml_collections
 import numpy as np
 
-from tcjax import concurrent_runs, distributed, files, folds, imu, models, protocol
-from tcjax import input as tcinput
-from tcjax import workdir as tcworkdir
+from tcjax import models
+from tcjax.data import input as tcinput
+from tcjax.data import protocol
 from tcjax.models.conv3d import CONV_IMPLS
 from tcjax.models.pvh_net import KERNEL_INITS
-from tcjax.stages import (
+from tcjax.streams import imu
+from tcjax.training import concurrent_runs, distributed, folds
+from tcjax.training import workdir as tcworkdir
+from tcjax.training.stages import (
     OPTIMIZERS,
     SECTIONS,
     STAGES,
@@ -80,7 +87,8 @@ from tcjax.stages import (
     needs_imu,
     parse_stages,
 )
-from tcjax.trainer import Data, Task, best_step, fit, load_state, make_mesh, run_result
+from tcjax.training.trainer import Data, Task, best_step, fit, load_state, make_mesh, run_result
+from tcjax.util import files
 
 SourceFn = Callable[[str], Sequence[Any]]
 PerSplit = dict[str, tcinput.NpyArray | np.ndarray]
@@ -161,7 +169,7 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
     least 2, an unknown ``imu.placement`` or ``imu.spine``, a negative ``data.worker_count``,
     an unknown stage, or split names given as one string (the takes that ``data.val_takes``
-    names are checked against the data, by tcjax.folds)."""
+    names are checked against the data, by tcjax.training.folds)."""
     for section in SECTIONS:
         train = config[section].train
         for key in _COUNTS:
@@ -386,7 +394,8 @@ class _Pipeline:
 
     def prerequisites(self, selected: Sequence[Stage]) -> dict[str, set[str]]:
         """Per selected stage, the selected stages whose runs must all be trained before its
-        runs start (tcjax.concurrent_runs): those writing the streams it reads, and ``pvh`` for
+        runs start (tcjax.training.concurrent_runs): those writing the streams it reads, and ``pvh``
+        for
         a stage reading the IMU stream when that is placed on vision."""
         reads = {}
         for stage in selected:
@@ -434,7 +443,7 @@ class _Pipeline:
 
     def _imu_stream(self) -> PerSplit:
         """The FK solve at the volume centre (cached in the frame cache per placement), or,
-        for ``vision``, moved onto the ``pvh`` stream (tcjax.imu.place_on_vision)."""
+        for ``vision``, moved onto the ``pvh`` stream (tcjax.streams.imu.place_on_vision)."""
         placement, spine = self.config.imu.placement, self.config.imu.spine
         at_centre = "joint_mean" if placement == "vision" else placement
         key = f"imu_at_{at_centre}" + ("" if spine == "fixed" else f"_spine_{spine}")
@@ -649,7 +658,8 @@ def _fit_run(pipe: _Pipeline, run: Run) -> dict[str, Any]:
 
 @dataclasses.dataclass(frozen=True)
 class RunPayload:
-    """What a run's own process (``--jobs`` > 1, tcjax.concurrent_runs) needs to train it."""
+    """What a run's own process (``--jobs`` > 1, tcjax.training.concurrent_runs) needs to train
+    it."""
 
     config: ml_collections.ConfigDict
     workdir: Path
@@ -659,7 +669,7 @@ class RunPayload:
 
 
 def fit_run_in_process(payload: RunPayload) -> None:
-    """Trains the payload's run in this process (tcjax.concurrent_runs' entry point), then
+    """Trains the payload's run in this process (tcjax.training.concurrent_runs' entry point), then
     writes its estimates: the workdir's pipeline opened again, its input estimates read from
     the workdir."""
     pipe, selected = _open_pipeline(payload.config, payload.workdir, payload.source_fn,
@@ -704,8 +714,8 @@ def train_and_evaluate(
     tfds data source ``config.data.name`` in ``config.data.data_dir``; ``crops_source_fn``
     likewise the crops dataset's (``config.cpm.dataset``), opened only when the Tri-CPM runs
     are selected. ``jobs`` > 1 trains up to that many runs whose inputs are ready at once, each
-    in its own process on its share of the CPU cores (tcjax.concurrent_runs; the same results).
-    Nothing is written before
+    in its own process on its share of the CPU cores (tcjax.training.concurrent_runs; the same
+    results). Nothing is written before
     the config, the dataset and the workdir's fingerprint have been checked (ValueError, or
     FileNotFoundError for a dataset that is not built). Returns (and writes to
     ``summary.json``) each run's best step and validation MPJPE (mm), and ``val_mpjpe_mm`` of

@@ -2,7 +2,7 @@
 
 A checkpoint holds the training state (parameters, optimiser state, step: any pytree of arrays).
 The data position needs nothing more: the trainer's batch k is a function of the step
-(tcjax.input.training_batches). Each checkpoint carries the validation MPJPE it was saved with;
+(tcjax.data.input.training_batches). Each checkpoint carries the validation MPJPE it was saved with;
 the manager keeps the latest (to resume) and the best by that metric (for the next stage).
 
 Saving is synchronous: the trainer donates the state to the next step right after saving, and a

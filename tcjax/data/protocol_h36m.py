@@ -1,7 +1,7 @@
 """Human3.6M's contract: the 17 joints, the 15 actions, the cameras, the splits, the example.
 
 The leaf that the ``human36m`` builder (``data_pipelines/human36m``) and the training and scoring
-side share, as ``tcjax.protocol`` is for TotalCapture (whose crop keys it shares): no cdflib
+side share, as ``tcjax.data.protocol`` is for TotalCapture (whose crop keys it shares): no cdflib
 or h5py, so the training side imports it without the ``.[h36m]`` extra. docs/human36m.md
 describes the release, its pitfalls and the example.
 
@@ -22,7 +22,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from tcjax.protocol import camera_spec, crop_spec
+from tcjax.data.protocol import camera_spec, crop_spec
 
 FPS = 50.0
 """Frame rate of the release's videos and poses (its D3_Positions are at the video rate)."""
@@ -50,7 +50,8 @@ H36M_32_PARENTS: tuple[int, ...] = (
 
 @dataclasses.dataclass(frozen=True)
 class JointSet:
-    """A set of joints without rest offsets (``tcjax.skeleton.Skeleton`` without ``offsets``).
+    """A set of joints without rest offsets (``tcjax.geometry.skeleton.Skeleton`` without
+    ``offsets``).
 
     Attributes:
       names: joint names, length J, unique.
@@ -103,7 +104,7 @@ def example_spec(config: str = "pvh", grid_size: int = 30, crop_px: int = 64) ->
     Both configs: ``subject``, ``subaction``, ``frame`` (index in the 50 Hz pose stream),
     ``num_frames`` (the sequence's aligned length), the volume's ``volume_centre`` (3,) m,
     ``volume_extent`` and ``volume_voxel_size`` m, ``joints`` (17, 3) m, and the camera keys of
-    ``tcjax.protocol.camera_arrays`` (C = 4) plus ``camera_video_hw`` (4, 2): each view's own
+    ``tcjax.data.protocol.camera_arrays`` (C = 4) plus ``camera_video_hw`` (4, 2): each view's own
     (height, width), since the views are not all one size (``camera_image_hw`` is the common
     frame the intrinsics are used in, 1000 × 1000 on the release).
 

@@ -1,8 +1,8 @@
 """The dataset's contract: what a TotalCapture example holds and which sequences form each split.
 
 This is the leaf that the builder (``data_pipelines/total_capture``), the data feed
-(``tcjax.input``) and the scorer (``tcjax.scoring``, ``tcjax.evaluate``) share, so that neither
-the feed nor the scorer imports the builder:
+(``tcjax.data.input``) and the scorer (``tcjax.evaluation.scoring``, ``tcjax.evaluate``) share, so
+that neither the feed nor the scorer imports the builder:
 
 - ``PROTOCOL``: the paper's splits (Trumble et al. 2017, §4) as subjects × sequences, and
   ``select_sequences`` to find which of them a capture holds.
@@ -25,8 +25,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from tcjax import cameras as cameras_lib
-from tcjax.skeleton import IMU_SITES, TOTALCAPTURE_21
+from tcjax.geometry import cameras as cameras_lib
+from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21
 
 logger = logging.getLogger(__name__)
 
@@ -68,10 +68,10 @@ def example_spec(output: str = "pvh", grid_size: int = 30, num_cameras: int | No
     Args:
       output: one of ``OUTPUTS``: 'pvh' adds ``volume`` (grid_size³ uint8), 'mattes' adds
         ``mattes`` (C×H×W uint8), 'crops' adds per view ``crops`` (C×S×S×3 uint8 BGR, as
-        OpenCV decodes), ``crop_boxes`` (C×3: x0, y0, side in full-image pixels; tcjax.crops),
-        the ground truth's ``joints_2d`` (C×J×2 full-image pixels, distortion applied) and
-        ``joints_2d_crop`` (C×J×2 crop pixels), and ``joints_visible`` (C×J bool: on the crop
-        and in front of the camera).
+        OpenCV decodes), ``crop_boxes`` (C×3: x0, y0, side in full-image pixels;
+        tcjax.streams.crops), the ground truth's ``joints_2d`` (C×J×2 full-image pixels, distortion
+        applied) and ``joints_2d_crop`` (C×J×2 crop pixels), and ``joints_visible`` (C×J bool: on
+        the crop and in front of the camera).
       grid_size: voxels along each edge of the stored volume.
       num_cameras: C, the cameras of every camera array; None: the dataset's, whatever it is.
       crop_px: S, the crops' side (None: the dataset's).

@@ -31,7 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tcjax.input import FrameIndex, holdout_mask
+from tcjax.data.input import FrameIndex, holdout_mask
 
 VAL_RULES = ("takes", "tail")
 FOLD_STEPS = ("same_epochs", "same_steps")

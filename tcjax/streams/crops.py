@@ -5,7 +5,7 @@ A box is ``(x0, y0, side)`` in full-image pixels, integers stored as float32: th
 image's pixels ``x0 .. x0+side-1`` by ``y0 .. y0+side-1`` (zero where they leave the image),
 resized to ``S × S``. Pixels follow OpenCV (docs/conventions.md: the centre of the top-left
 pixel is (0, 0)), so a full-image point ``u`` is at ``(u − x0 + 0.5) · S / side − 0.5`` in the
-crop, the same rule as ``tcjax.cameras.scale_image``.
+crop, the same rule as ``tcjax.geometry.cameras.scale_image``.
 """
 
 from __future__ import annotations
@@ -13,12 +13,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from tcjax.cameras import Camera
+from tcjax.geometry.cameras import Camera
 
 
 def project_points(cam: Camera, X_Nx3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (N, 2) float64 and depths (N,) metres of world points (N, 3) metres, through the
-    camera's OpenCV model with distortion (``cv2.projectPoints``, which ``tcjax.cameras.project``
+    camera's OpenCV model with distortion (``cv2.projectPoints``, which
+    ``tcjax.geometry.cameras.project``
     matches). Points behind the camera get pixels anyway; mask them with the depth."""
     X = np.asarray(X_Nx3, np.float64).reshape(-1, 3)
     R, t = np.asarray(cam.R, np.float64), np.asarray(cam.t, np.float64)

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from jax.typing import ArrayLike
 
-from tcjax.skeleton import validate_parents
+from tcjax.geometry.skeleton import validate_parents
 
 
 def _check(x: ArrayLike, name: str, shape: tuple[int | str, ...]) -> jax.Array:
