@@ -5,15 +5,13 @@ cores (``make demo``).
     python -m tcjax.main --config=experiments/demo.py:tricpm --workdir=work/demo \
         --config.data.data_dir=data/tfds/synth --jobs=2
 
-Measured (2-core VM, idle; the demo capture of 60 frames per take: 1440 training frames in 24
-takes, 180 validation frames in 3 held-out takes): all 17 runs (the ConvNet, the CPM and the
-three LSTMs cross-fitted over two folds, the fold runs at half the steps) in 5 min 15 s two at
-a time (tcjax.training.concurrent_runs) in a fresh clone at commit 6ee9697, against 5 min 50 s at
-c9c33c8 in the same hour (the steps' compile options, tcjax.training.trainer.STEP_COMPILE, and the
-ConvNet's predict batch, below); validation MPJPE pvh 76.9 mm, lstm_pvh 77.9, lstm_imu 33.8,
-fusion 36.0, cpm (Tri-CPM) 128.3, lstm_tricpm 163.4, fusion_tricpm 48.7. The
-test table is in the README. Without ``:tricpm`` the paper's ten runs alone (the ``crops``
-config is then not read). The ConvNet also uses ``pvh.canonical_heading`` (ours, below).
+On the demo capture (60 frames per take: 1440 training frames in 24 takes, 180 validation
+frames in 3 held-out takes) ``make demo`` trains 17 runs, two at a time on 2 cores
+(tcjax.training.concurrent_runs): the ConvNet, the CPM and the three LSTMs, cross-fitted over two
+folds whose runs take half the steps, and the two fusion layers. Each run's validation MPJPE is in
+``<workdir>/summary.json``, the test table in ``results/demo/`` (and the README). Without
+``:tricpm`` the paper's ten runs alone (the ``crops`` config is then not read). The ConvNet also
+uses ``pvh.canonical_heading`` (ours, below).
 
 The architecture is the paper's with narrow layers (the synthetic capture is small and the
 machine has two cores); the LSTMs and the fusion layer train with the paper's optimiser
@@ -43,8 +41,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
                             dropout_rate=0.1, conv_impl="winograd")
     # The ConvNet first learns the mean pose, then sits near it until it learns the performer's
     # heading, in a few hundred steps (Adam at 1e-3, He init: about 450; RMSprop, LeCun: 850;
-    # a shift of 15 cm on every axis, the base config's before dataset 1.2.0, kept it there past
-    # 1000 steps: docs/protocol.md). Batches of 8 cost half of 16 per step here, at the
+    # a shift augmentation of 15 cm on every axis kept it there past 1000 steps:
+    # docs/protocol.md). Batches of 8 cost half of 16 per step here, at the
     # same examples per second, so they buy twice the steps.
     # With its 24 short training takes, the ConvNet fails most where it must tell the heading
     # from the volume alone (median heading error of the test frames 38°). Turning each volume
@@ -53,15 +51,15 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     # seed 1; dataset 1.3.0, docs/protocol.md).
     config.pvh.canonical_heading = True
     config.lstm.model.update(hidden_size=128)
-    # Predicting in batches of 8 costs 3.6 ms a volume on one core of the 2-core VM, 5.0 in 16,
-    # 7.3 in the base config's 64; the ConvNet's three runs predict some 4,000 volumes.
+    # It predicts in batches of 8 too: on a CPU core a volume costs less in small batches than
+    # in the base config's 64, and the ConvNet's three runs predict some 4,000 volumes.
     config.pvh.train.update(learning_rate=1e-3, batch_size=8, eval_batch_size=8,
                             num_steps=1000, eval_every_steps=250)
     # Cross-fitting trains each LSTM three times (the fold runs half the steps); their
     # validation error is flat after 400.
     config.lstm.train.update(batch_size=64, num_steps=400, eval_every_steps=200)
     # The paper's fusion rate (1e-4) moves a freshly initialised layer slowly; its steps are
-    # cheap (well under a millisecond), so it gets many.
+    # cheap (one hidden layer of 64 units), so it gets many.
     config.fusion.train.update(batch_size=64, num_steps=2000, eval_every_steps=500)
     # Tri-CPM (make demo; config.stages' "tricpm") on the crops config.
     config.cpm.dataset = "total_capture/crops"

@@ -289,7 +289,8 @@ class FrameRecord(grain.transforms.Map):
 
 
 # Threads that read and transform records ahead of the consumer. Many threads contend for the GIL
-# on few cores (grain's default of 16 ran 3x slower here than 2); worker processes scale instead.
+# on few cores (grain's default of 16 reads slower than 2 on 2 cores); worker processes scale
+# instead.
 _READ = grain.ReadOptions(num_threads=2, prefetch_buffer_size=256)
 
 

@@ -153,7 +153,7 @@ def _check_points(x: ArrayLike, name: str, dim: int) -> jax.Array:
 def _affine_columns(M: jax.Array, X_Nx3: jax.Array, t: jax.Array) -> list[jax.Array]:
     """The three columns of ``X @ Mᵀ + t`` as (N,) arrays, written out element by element.
 
-    XLA:CPU (jax 0.10) runs a (N, 3) @ (3, 3) dot about 15× slower than these nine multiply-adds.
+    XLA:CPU (jax 0.10) runs a (N, 3) @ (3, 3) dot many times slower than these nine multiply-adds.
     """
     return [M[k, 0] * X_Nx3[:, 0] + M[k, 1] * X_Nx3[:, 1] + M[k, 2] * X_Nx3[:, 2] + t[k]
             for k in range(3)]
@@ -283,7 +283,7 @@ def _check_vector(v: ArrayLike, name: str) -> jax.Array:
 
 # Interval helpers use pairwise minimum/maximum, not stack-then-reduce: XLA:CPU fuses a reduction
 # over a stacked axis by re-evaluating every stacked operand per element, which compounds through
-# the nested intervals below (measured: 50-100× slower when fused into a consumer).
+# the nested intervals below (many times slower when fused into a consumer).
 def _min4(a, b, c, d):
     return jnp.minimum(jnp.minimum(a, b), jnp.minimum(c, d))
 

@@ -1,8 +1,9 @@
 """3-D convolutions as matrix products, for XLA's CPU backend.
 
-On 2-core CPUs XLA's own 3-D convolution runs the paper's ConvNet training step at about a
-quarter of the PyTorch peer's speed (benchmarks/convnet_bench.py: 4.1 against 8.2 samples/s).
-These formulations put the work into GEMMs, which XLA runs near the machine's peak:
+On CPU, XLA's own 3-D convolution runs the paper's ConvNet training step well below the PyTorch
+peer's speed (``python -m benchmarks.convnet_bench --compare xla,gemm`` times the step with each
+of ``CONV_IMPLS`` beside the peer). These formulations put the work into GEMMs, which XLA runs
+near the machine's peak:
 
   * `patch_conv3d` — im2col: the kd·kh·kw strided slices of the padded input side by side, then
     one GEMM ``(N·D'·H'·W', k³·C_in) @ (k³·C_in, C_out)``. Any kernel, stride and padding; it
@@ -14,7 +15,7 @@ These formulations put the work into GEMMs, which XLA runs near the machine's pe
     which is every 3³ layer of the paper's net. Its gradient is written out (custom_vjp) in the
     same transformed domain: the transposed GEMMs on the saved tiles, and the transforms'
     transposes as interleaves, which autodiff would emit as one padded copy per coefficient
-    (that made the whole training step 1.8x slower).
+    (which slows the whole training step down).
 
 `conv_general_dilated_fn(impl)` wraps them in lax.conv_general_dilated's signature so that flax's
 `nnx.Conv` keeps its parameters and initialisation and only the arithmetic changes. Results

@@ -26,15 +26,13 @@ later stage rather than three 11×11, 2×2 pools, no centre map. Two 7×7 layers
 already span 52 of the crop's 64 pixels before x''s own field, so a later stage still sees the
 whole crop, as Wei et al. design theirs to. Trained on synthetic 64² crops (3 joints, each a
 disc in its own colour; batch 8, Adam 1e-3, σ = ``DEMO_SIGMA_PX``), its last stage's decoded
-joints went from 31.8 to 0.38 px mean error in 300 steps, 2 minutes of a shared 2-core CPU.
+joints go from 31.8 to 0.38 px mean error in 300 steps.
 
 Pools: ``pool_window=2`` is a reshape and a max (:func:`max_pool_2x2`); 3 is ``nnx.max_pool``'s
-reduce_window, whose gradient XLA's CPU backend computes through a select-and-scatter: on a
-shared 2-core CPU, 2×2 pooling of (32, 64, 64, 32) forward and backward took 35 ms reshaped
-against 170 ms through ``nnx.max_pool`` (2×2 or 3×3), and a ``DEMO_SIZE`` training step at
-batch 32 on 64² crops 1.5 s against 1.9 s (fastest of 6; 9.5 GFLOP forward, 27 with the
-backward pass). ``PAPER_SIZE`` needs 333 GFLOP forward per 368² crop, 981 with the backward
-pass (XLA's cost analysis): a GPU's job.
+reduce_window, whose gradient XLA's CPU backend computes through a select-and-scatter, several
+times slower than the reshape's, so ``DEMO_SIZE`` pools 2×2. A ``DEMO_SIZE`` training step at
+batch 32 on 64² crops is 9.5 GFLOP forward, 27 with the backward pass; ``PAPER_SIZE`` needs
+333 GFLOP forward per 368² crop, 981 with the backward pass (XLA's cost analysis): a GPU's job.
 """
 
 from __future__ import annotations

@@ -42,7 +42,7 @@ def max_pool_2x2x2(x_BxDxHxWxC: jax.Array) -> jax.Array:
     """2³ max-pool, stride 2, 'VALID' (odd edges drop their last voxel, as PyTorch's floor).
 
     A reshape and a max rather than nnx.max_pool's reduce_window, whose gradient XLA's CPU
-    backend computes through index gathers several times slower. Where a window holds equal
+    backend computes through index gathers, several times slower. Where a window holds equal
     maxima the gradient is shared among them (reduce_window's goes to one); after a ReLU such
     ties are windows of zeros, whose gradient the ReLU stops either way.
     """

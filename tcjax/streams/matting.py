@@ -173,8 +173,8 @@ def _brightness_gain(
 def _colour_distance(frames: np.ndarray, plate: np.ndarray, p: ColourDistanceParams) -> np.ndarray:
     # Decide per pixel first and smooth the matte afterwards: blurring the images instead would
     # smear a high-contrast figure into a halo of false foreground around it.
-    # Written plane by plane in float32 with OpenCV's exp/log (4-5x NumPy's): reductions over a
-    # trailing axis of 3 and float64 temporaries made this the dataset build's bottleneck.
+    # Written plane by plane in float32 with OpenCV's exp/log (faster than NumPy's): reductions
+    # over a trailing axis of 3 and float64 temporaries made this the dataset build's bottleneck.
     floor = np.float32(p.dark_floor)
     b = [plane.astype(np.float32) + floor for plane in cv2.split(plate)]
     b_sum = b[0] + b[1] + b[2]

@@ -33,9 +33,10 @@ that are not constant to be sampled voxel by voxel. A (sub-)block certainly ``â‰
 
 NaN in a matte propagates to the output where it is read (a NaN pixel never counts as flat).
 
-XLA:CPU notes (jax 0.10), each measured on this code: reductions over a leading axis, tiny
-(N, 3) @ (3, 3) dots, log-step scans and gathers whose index math is fused in were each 5-50Ã—
-slower than the forms used here (unrolled sums, written-out products, loop-carried taps).
+XLA:CPU notes (jax 0.10), each timed on this code: reductions over a leading axis, tiny
+(N, 3) @ (3, 3) dots, log-step scans and gathers whose index math is fused in were each several
+to many times slower than the forms used here (unrolled sums, written-out products, loop-carried
+taps). ``python -m benchmarks.pvh_bench`` times the PVH at the paper's scale.
 """
 
 from __future__ import annotations

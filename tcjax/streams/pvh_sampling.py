@@ -65,7 +65,7 @@ def log_occupancy(
     A loop over views, software-pipelined: the taps of view c+1 are computed while view c is
     read, so XLA keeps them in the loop carry. Fused into the four gathers instead, the projection
     ran once per tap; and a vmap over views summed by a reduction over the leading axis, which
-    XLA:CPU (jax 0.10) does some 20× slower than a running sum.
+    XLA:CPU (jax 0.10) does many times slower than a running sum.
     """
     C, H, W = mattes_CxHxW.shape
     flat = mattes_CxHxW.reshape(-1)

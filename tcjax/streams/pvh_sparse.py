@@ -12,7 +12,7 @@ are refined to sub-blocks, and only the (sub-block, view) pairs that are still n
 sampled voxel by voxel, by the definition (``tcjax.streams.pvh_sampling``). The one approximation: a
 (sub-)block whose occupancy is certainly ``≤ skip_below`` (some view is ≤ eps under all of it) while
 not known is read as 0, so the output differs from the definition by at most ``skip_below`` (weights
-are a mean) plus float32 rounding (~1e-6; 1.0e-6 measured at the benchmark's scale). Work is chunked
+are a mean) plus float32 rounding (~1e-6 at ``benchmarks.pvh_bench``'s scale). Work is chunked
 in ``lax.fori_loop``s with static shapes, so memory is bounded whatever the scene; mattes with no
 exact 0/1 regions (raw soft mattes) degrade towards the dense cost, never to a wrong value.
 
@@ -138,7 +138,7 @@ def flat_tables(mattes_CxHxW: jax.Array, eps: float) -> jax.Array:
 
     # Prefix sums as loops over rows, then over columns, with the scanned axis leading and a long
     # minor axis: XLA:CPU's cumsum (a reduce-window), log-step scans (fused into exponential
-    # recomputation) and transposes to a short minor axis were each 5-20× slower.
+    # recomputation) and transposes to a short minor axis were each several times slower.
     def running(total, row):
         total = total + row
         return total, total
@@ -209,7 +209,7 @@ def box_log_bounds(
     C = cm.num_cameras(cameras)
     shape = (C, -(-cameras.height // CELL), -(-cameras.width // CELL))
     # The rectangles come out of a loop over views so that XLA materialises them: fused into the
-    # table look-ups, the interval arithmetic was re-run for every look-up (measured 5-10×).
+    # table look-ups, the interval arithmetic would be re-run for every look-up.
     # Views stay the major axis (C, B) until the end: neighbouring boxes then read neighbouring
     # table entries of one view, which matters because the look-ups are memory-latency bound.
     r0, r1, c0, c1, inside, unseen = lax.map(lambda cam: _box_rects(cam, mids_Bx3, half), cameras)
@@ -284,7 +284,7 @@ def _sample_pairs(mattes_flat: jax.Array, bases: jax.Array, cameras: cm.Camera, 
     def sample(j, carry):
         # Software-pipelined: the taps of chunk j were computed in the previous iteration, so
         # XLA holds them in the loop carry instead of fusing the projection into each of the
-        # four gathers (which ran the projection four times per sample, ~2× slower overall).
+        # four gathers (which would run the projection four times per sample).
         acc, (sub, taps) = carry
         upcoming = pair_taps(j + 1)
         logs = blend_log(mattes_flat, taps, W, outside_log, eps)

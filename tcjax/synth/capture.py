@@ -44,10 +44,9 @@ DEFAULT_FRAMES = 1200
 """Frames per take of the generator's default capture (20 s at 60 Hz; real TotalCapture takes
 are tens of seconds): long enough for a take to hold many distinct poses (counts per family in
 docs/synthetic_imu.md). Time and disk grow linearly with frames: 5 subjects × 12 takes × 8
-cameras × 1200 frames is 576,000 images at 480 × 270; a worker spends about 2–3 ms of CPU per
-image (half of it in the mp4 encoder; one 600-frame take, 4,800 images, took 13.6 s with one
-worker, compilation included), so two idle cores write it in about 12 minutes, about 40 MiB per
-take. Shorter captures (the demo, the tests) pass ``frames`` themselves."""
+cameras × 1200 frames is 576,000 images at 480 × 270, about 40 MiB per take (``python -m
+tcjax.synth`` prints how fast it wrote them). Shorter captures (the demo, the tests) pass
+``frames`` themselves."""
 _matrix_to_quat = jax.jit(rotations.matrix_to_quat_wxyz)
 FLICKER_SIGMA = 0.03
 """Amplitude of the room's lighting flicker (relative gain), shared by all cameras."""

@@ -24,8 +24,8 @@ def view(cams: Mapping, c: int) -> dict:
 
 def project(cam: Mapping, X_Nx3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV pinhole + (k1, k2, p1, p2, k3) distortion: pixels (N, 2) and depth (N,)."""
-    # Written out per component: OpenBLAS takes ~50× longer on an (N, 3) @ (3, 3) product, which
-    # would flatter every speed-up measured against this baseline.
+    # Written out per component: OpenBLAS takes many times longer on an (N, 3) @ (3, 3) product,
+    # which would flatter every speed-up measured against this baseline.
     R, t = cam["R"], cam["t"]
     xc, yc, z = (R[k, 0] * X_Nx3[:, 0] + R[k, 1] * X_Nx3[:, 1] + R[k, 2] * X_Nx3[:, 2] + t[k]
                  for k in range(3))

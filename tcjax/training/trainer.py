@@ -65,11 +65,11 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive
 
 STEP_COMPILE = {"xla_backend_optimization_level": 1}
 """XLA compiler options for the train and predict steps on CPU: LLVM's O1 in place of XLA's
-default level. The steps compile in about half the time (the demo ConvNet's train step, whose
-Winograd transforms are some 8000 HLO ops: 9 s against 17 s, and its predict step 3 s against
-5) and run as fast. The arithmetic is XLA's either way, up to the last bits: the demo's ConvNet,
-LSTM and fusion runs trained to the same bits as at the default level, its CPM runs to within
-1e-8 of their validation errors (tests/test_models.py checks a few steps to float rounding)."""
+default level. The steps compile faster (most of all the demo ConvNet's, whose Winograd
+transforms are some 8000 HLO ops) and run as fast. The arithmetic is XLA's either way, up to the
+last bits: the demo's ConvNet, LSTM and fusion runs train to the same bits as at the default
+level, its CPM runs to within 1e-8 of their validation errors (tests/test_models.py checks a few
+steps to float rounding)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,7 +257,8 @@ def step_compiler_options(mesh: Mesh) -> dict[str, Any]:
 
 def init_compiler_options(fast_init_compile: bool) -> dict[str, Any]:
     """XLA options for compiling the initialiser: :data:`FAST_COMPILE` on CPU when asked for
-    (several times faster to compile, seconds per run), else XLA's defaults."""
+    (it runs once per run: compiling it fast matters more than running it fast), else XLA's
+    defaults."""
     return FAST_COMPILE if fast_init_compile and jax.default_backend() == "cpu" else {}
 
 
