@@ -8,16 +8,17 @@ each variant of the default ``colour_distance`` matting.
         [--variants default "open_radius=1 min_blob_fraction=0"] [--every 15]
 
 A variant is ``default`` or space-separated ``name=value`` parameters of
-``tcjax.streams.matting.ColourDistanceParams``; the second above is dataset 1.2.0's matting.
+``tcjax.streams.matting.ColourDistanceParams``; the second above mattes without the size filter,
+with an opening of radius 1 in its place.
 
 It reads the test split of the capture's built ``pvh`` config (for the joints, the cameras and
 the take of each frame), decodes every ``--every``-th frame of each test take from the
 capture's videos and mattes it against the camera's clean plate (the take's own where it has
 one, as the builder reads them: ``tcjax.formats.totalcapture``). A PVH multiplies the C views,
 so a joint inside the mattes in a fraction p of the views survives in about p**C of the frames:
-at p = 0.65 and 8 cameras, 3 %. Measured on the demo's capture (README, "What the demo
-shows"): subject 5's legs at 0.65 with 1.2.0's opening of 1 pixel, 0.92 with the size
-filter that replaced it in 1.3.0, and false foreground 4.3 ‰ against 3.3 ‰.
+at p = 0.65 and 8 cameras, 3 %. On the demo's capture (README, "What the demo shows"):
+subject 5's legs at 0.65 with the opening of 1 pixel, 0.92 with the size filter (the default
+``min_blob_fraction``), and false foreground 4.3 ‰ against 3.3 ‰.
 """
 
 from __future__ import annotations

@@ -43,8 +43,8 @@ def train_config(**overrides) -> ml_collections.ConfigDict:
         num_steps=1000,
         eval_every_steps=500,
         log_every_steps=50,
-        # On CPU, compile the initialiser (it runs once) without XLA's optimisations: several
-        # times faster to compile (tcjax.training.trainer.init_compiler_options).
+        # On CPU, compile the initialiser without XLA's optimisations: it runs once, so its
+        # compile time is what it costs (tcjax.training.trainer.init_compiler_options).
         fast_init_compile=True,
     ))
     cfg.update(overrides)
@@ -139,7 +139,7 @@ def base_config() -> ml_collections.ConfigDict:
 def use_demo_cpm(config: ml_collections.ConfigDict) -> None:
     """Sets ``config.cpm`` in place to the CPU demos' Tri-CPM: a CPM of 2 stages, 16 channels
     wide, on the crops configs' 64-px crops (stride 4: 16² belief maps; a sixth of
-    tcjax.models.cpm.DEMO_SIZE's work per crop, which took 1.5 s a step of 32 on a 2-core VM),
+    tcjax.models.cpm.DEMO_SIZE's work per crop),
     Gaussians of 3 px, and a rejection whose weight is ½ at 6 px of the demos' 240-px frames,
     falling off over about 5 px (the paper gives neither a nor b)."""
     config.cpm.update(sigma_px=3.0, a=0.75, b=-4.5)

@@ -30,8 +30,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.pvh.canonical_heading = True  # as the demo's (experiments/demo.py)
     config.lstm.model.update(hidden_size=256)
     # The ConvNet sits near the mean pose for several hundred steps before it learns the
-    # performer's heading (experiments/demo.py). Its fold
-    # runs train half the steps (data.fold_steps), so 3000 here cost what 3 × 2000 did.
+    # performer's heading (experiments/demo.py). Its two fold runs train half the steps
+    # (data.fold_steps), so its three runs take 6000 steps in all.
     config.pvh.train.update(learning_rate=1e-3, batch_size=16, num_steps=3000,
                             eval_every_steps=250)
     config.lstm.train.update(batch_size=64, num_steps=1500, eval_every_steps=250)

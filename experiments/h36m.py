@@ -61,8 +61,8 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
     config.cpm.dataset = "human36m/crops"
     config.data.worker_count = 8
     # Its builder centres each volume on the masks' centroid in all three axes (no fixed height
-    # above the floor, as TotalCapture's has since version 1.2.0), so the ConvNet keeps the
-    # shift of up to 15 cm on every axis it was measured with, and no scale about the floor.
+    # above the floor, as TotalCapture's has), so the ConvNet keeps the shift of up to 15 cm on
+    # every axis it was measured with, and no scale about the floor.
     config.pvh.update(shift_m=(0.15, 0.15, 0.15), scale_jitter=0.0)
     config.pvh.train.update(batch_size=32, eval_batch_size=256, num_steps=150_000,
                             eval_every_steps=5_000, log_every_steps=100)

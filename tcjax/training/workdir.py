@@ -5,7 +5,7 @@ A workdir's outputs read as done by their presence alone (a split's frame cache 
 another dataset or another config would hand back the old results as the new ones.
 ``<workdir>/fingerprint.json`` records what made them:
 
-  dataset  the tfds name and version (``total_capture/pvh/1.0.0``; None for an in-memory
+  dataset  the tfds name and version (``total_capture/pvh/1.3.0``; None for an in-memory
            source), a SHA-256 of the dataset's metadata (build options, per-sequence counts),
            and per split read so far its number of examples and a SHA-256 of its first and
            last examples (which tells two builds of one builder from different captures apart);
