@@ -6,10 +6,10 @@
 ``LAYOUT.json`` says what trains:
 
 * ``{"what": "fusion", "train": {...}}``: tcjax.training.trainer.fit of the fusion layer on
-  tests.test_train.fusion_data (random streams; compiles in a second), with ``train``'s changes
+  tests.helpers.fusion_data (random streams; compiles in a second), with ``train``'s changes
   to its loop settings; the run's directory is ``WORKDIR/fusion``.
 * ``{"what": "pipeline", "stages": [...], "folds": K, "train": {section: {...}}}``:
-  tcjax.training.pipeline.train_and_evaluate of tests.test_train.tiny_config so changed, on the fake
+  tcjax.training.pipeline.train_and_evaluate of tests.helpers.tiny_config so changed, on the fake
   capture.
 
 ``--linger_after=<run>:<step>``: once the run ``<run>`` (its directory under WORKDIR) has saved
@@ -49,7 +49,7 @@ def _linger_after(workdir: Path, run: str, step: int) -> None:
 def train_fusion(workdir: Path, layout: dict) -> dict:
     """The fusion layer trained by tcjax.training.trainer.fit in ``workdir/fusion``."""
     from tcjax.training import stages, trainer
-    from tests.test_train import fusion_data, tiny_config
+    from tests.helpers import fusion_data, tiny_config
 
     # Process 0 writes the random streams and the frame cache; then every process reads them.
     distributed.on_primary("fusion data", lambda: fusion_data(workdir))
@@ -61,8 +61,8 @@ def train_fusion(workdir: Path, layout: dict) -> dict:
 
 
 def pipeline_config(layout: dict):
-    """tests.test_train.tiny_config with ``layout``'s stages, folds and train settings."""
-    from tests.test_train import tiny_config
+    """tests.helpers.tiny_config with ``layout``'s stages, folds and train settings."""
+    from tests.helpers import tiny_config
 
     config = tiny_config()
     config.stages = tuple(layout["stages"])
@@ -74,7 +74,7 @@ def pipeline_config(layout: dict):
 
 def train_pipeline(workdir: Path, layout: dict) -> dict:
     from tcjax.training import pipeline
-    from tests.test_train import fake_sources
+    from tests.helpers import fake_sources
 
     return pipeline.train_and_evaluate(pipeline_config(layout), workdir,
                                        fake_sources().__getitem__)

@@ -12,7 +12,7 @@ import pytest
 from tcjax import evaluate
 from tcjax.evaluation import scoring
 from tcjax.geometry import metrics
-from tests.test_evaluate import FRAMES, _arrays, _workdir
+from tests.helpers import FRAMES, pred_arrays, pred_workdir
 
 
 def _takes(*frames_per_take):
@@ -129,12 +129,12 @@ def test_a_missing_stream_or_bad_parameters():
 
 
 def test_claims_json_and_evaluation_md_carry_the_interval(tmp_path):
-    arrays = _arrays()
+    arrays = pred_arrays()
     # Make S4 walking2's PVH-TSP 10 mm worse than PVH (60 against 50 mm), acting3's stays 20 mm
     # better: the point estimate holds (+5 mm), the two takes disagree, so it is not resolved.
     s4 = (arrays["subject"] == 4) & (arrays["sequence"] == "walking2")
     arrays["pvh_tsp"][s4] = arrays["joints"][s4] + [0.06, 0.0, 0.0]
-    result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
+    result = evaluate.evaluate(pred_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
     claims = json.loads((tmp_path / "out" / "claims.json").read_text())
     assert (claims["takes"], claims["resamples"], claims["seed"]) == (2, 2000, 0)
     assert claims["frames"] == 2 * FRAMES

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tcjax.training import concurrent_runs, pipeline
-from tests.test_train import fake_sources, tiny_config
+from tests.helpers import fake_sources, tiny_config
 
 
 def test_core_slots_split_the_cores_evenly_and_refuse_more_jobs_than_cores():

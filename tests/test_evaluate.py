@@ -18,40 +18,7 @@ from tcjax.formats import totalcapture as tc
 from tcjax.geometry import metrics
 from tcjax.geometry.cameras import look_at, make_camera, scale_image
 from tcjax.geometry.skeleton import EVAL_16, TOTALCAPTURE_21
-
-J = TOTALCAPTURE_21.num_joints
-FRAMES = 5
-KEYS = [(s, q) for s in (1, 4) for q in ("walking2", "acting3")]
-# Each stream's error: a constant offset of this many mm along x, so its MPJPE is exactly that.
-OFFSET_MM = {"pvh": 50.0, "pvh_tsp": 30.0, "imu": 40.0, "imu_tsp": 45.0, "average": 35.0,
-             "fused": 20.0, "mean_pose": 150.0}
-
-
-def _index():
-    subject = np.array([s for s, _ in KEYS for _ in range(FRAMES)], np.int32)
-    sequence = np.array([q for _, q in KEYS for _ in range(FRAMES)])
-    frame = np.tile(np.arange(FRAMES, dtype=np.int32), len(KEYS))
-    return subject, sequence, frame
-
-
-def _arrays(streams=tuple(OFFSET_MM), seed=0):
-    rng = np.random.default_rng(seed)
-    subject, sequence, frame = _index()
-    n = len(frame)
-    truth = (rng.normal(size=(n, J, 3)) * 0.3 + [0.0, 1.0, 0.0]).astype(np.float32)
-    arrays = {"subject": subject, "sequence": sequence, "frame": frame, "joints": truth,
-              "centre": truth.mean(axis=1)}
-    for s in streams:
-        noise = rng.normal(size=(n, J, 3)) * 0.01 if s == "imu" else 0.0  # one non-constant
-        arrays[s] = (truth + [OFFSET_MM[s] / 1000, 0.0, 0.0] + noise).astype(np.float32)
-    return arrays
-
-
-def _workdir(tmp_path, arrays, name="test"):
-    workdir = tmp_path / "work" / "run1"
-    (workdir / "predictions").mkdir(parents=True, exist_ok=True)
-    np.savez(workdir / "predictions" / f"{name}.npz", **arrays)
-    return workdir
+from tests.helpers import FRAMES, OFFSET_MM, pred_arrays, pred_workdir
 
 
 def _mask(arrays, subjects, sequence=None):
@@ -60,8 +27,8 @@ def _mask(arrays, subjects, sequence=None):
 
 
 def test_metrics_json_has_the_table_shape_and_the_scorer_values(tmp_path):
-    arrays = _arrays()
-    result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out")
+    arrays = pred_arrays()
+    result = evaluate.evaluate(pred_workdir(tmp_path, arrays), tmp_path / "out")
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert list(table) == [s for s in tables.STREAMS if s not in tables.OPTIONAL_STREAMS]
     truth = arrays["joints"]
@@ -99,7 +66,7 @@ def test_metrics_json_has_the_table_shape_and_the_scorer_values(tmp_path):
 
 
 def test_claims_are_measured_not_asserted(tmp_path):
-    evaluate.evaluate(_workdir(tmp_path, _arrays()), tmp_path / "out", pictures=False)
+    evaluate.evaluate(pred_workdir(tmp_path, pred_arrays()), tmp_path / "out", pictures=False)
     claims = json.loads((tmp_path / "out" / "claims.json").read_text())
     got = {(c["stream"], c["baseline"]): c["holds"] for c in claims["claims"]}
     # IMU-TSP (45 mm) is worse than IMU (about 40 mm plus noise): that claim fails here.
@@ -113,9 +80,9 @@ def test_claims_are_measured_not_asserted(tmp_path):
 
 
 def test_a_stream_not_trained_is_absent_and_logged(tmp_path, caplog):
-    arrays = _arrays(streams=("pvh", "imu"))
+    arrays = pred_arrays(streams=("pvh", "imu"))
     with caplog.at_level(logging.WARNING, logger="tcjax.evaluation.scoring"):
-        result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
+        result = evaluate.evaluate(pred_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert list(table) == ["pvh", "imu"]
     assert "Fused" not in (tmp_path / "out" / "table.md").read_text()
@@ -128,7 +95,7 @@ def test_a_stream_not_trained_is_absent_and_logged(tmp_path, caplog):
 
 
 def test_the_mean_pose_is_the_last_row_of_every_table(tmp_path):
-    evaluate.evaluate(_workdir(tmp_path, _arrays()), tmp_path / "out", pictures=False)
+    evaluate.evaluate(pred_workdir(tmp_path, pred_arrays()), tmp_path / "out", pictures=False)
     for table_dir in (tmp_path / "out", tmp_path / "out" / "joints16"):
         rows = (table_dir / "table.md").read_text().splitlines()
         assert rows[-1].startswith("| Mean pose | 150.0 |"), table_dir
@@ -140,9 +107,9 @@ def test_the_mean_pose_is_the_last_row_of_every_table(tmp_path):
 
 
 def test_a_workdir_from_before_the_mean_pose_is_scored_without_it(tmp_path, caplog):
-    arrays = _arrays(streams=tuple(s for s in OFFSET_MM if s != "mean_pose"))
+    arrays = pred_arrays(streams=tuple(s for s in OFFSET_MM if s != "mean_pose"))
     with caplog.at_level(logging.WARNING, logger="tcjax.evaluation.scoring"):
-        result = evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
+        result = evaluate.evaluate(pred_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert list(table) == [s for s in tables.STREAMS[:-1] if s not in tables.OPTIONAL_STREAMS]
     assert "mean_pose" not in table
@@ -152,9 +119,9 @@ def test_a_workdir_from_before_the_mean_pose_is_scored_without_it(tmp_path, capl
 
 
 def test_frames_not_finite_are_left_out_of_every_stream(tmp_path):
-    arrays = _arrays()
+    arrays = pred_arrays()
     arrays["imu"][3, 7] = np.nan  # a lost IMU frame
-    evaluate.evaluate(_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
+    evaluate.evaluate(pred_workdir(tmp_path, arrays), tmp_path / "out", pictures=False)
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
     keep = np.arange(len(arrays["frame"])) != 3
     assert table["pvh"]["mean"] == pytest.approx(
@@ -165,12 +132,12 @@ def test_frames_not_finite_are_left_out_of_every_stream(tmp_path):
 
 
 def test_seen_and_unseen_halves_give_the_union_table(tmp_path):
-    arrays = _arrays()
-    union = evaluate.evaluate(_workdir(tmp_path / "a", arrays), tmp_path / "a_out",
+    arrays = pred_arrays()
+    union = evaluate.evaluate(pred_workdir(tmp_path / "a", arrays), tmp_path / "a_out",
                               pictures=False)
     seen = _mask(arrays, [1])
-    workdir = _workdir(tmp_path / "b", {k: v[seen] for k, v in arrays.items()}, "test_seen")
-    _workdir(tmp_path / "b", {k: v[~seen] for k, v in arrays.items()}, "test_unseen")
+    workdir = pred_workdir(tmp_path / "b", {k: v[seen] for k, v in arrays.items()}, "test_seen")
+    pred_workdir(tmp_path / "b", {k: v[~seen] for k, v in arrays.items()}, "test_unseen")
     halves = evaluate.evaluate(workdir, tmp_path / "b_out", pictures=False)
     assert halves.scores.table21 == union.scores.table21
 
@@ -186,14 +153,14 @@ def test_a_bad_workdir_is_named(tmp_path, capsys):
     assert str(missing) in capsys.readouterr().err
     assert evaluate.run(["evaluate", "--out=x"]) == 2  # --workdir is required
     assert "--workdir" in capsys.readouterr().err
-    broken = _arrays()
+    broken = pred_arrays()
     broken["pvh"] = broken["pvh"][:, :3]
     with pytest.raises(ValueError, match=r"test\.npz: pvh: expected shape \(20, 21, 3\)"):
-        evaluate.evaluate(_workdir(tmp_path, broken), tmp_path / "out", pictures=False)
+        evaluate.evaluate(pred_workdir(tmp_path, broken), tmp_path / "out", pictures=False)
 
 
 def test_main_prints_the_tables_and_pictures(tmp_path, capsys):
-    workdir = _workdir(tmp_path, _arrays())
+    workdir = pred_workdir(tmp_path, pred_arrays())
     out = tmp_path / "out"
     code = evaluate.run(["evaluate", f"--workdir={workdir}", f"--out={out}", "--nopictures"])
     printed = capsys.readouterr().out
@@ -245,11 +212,11 @@ def _source(arrays, cams):
 
 
 def test_pictures_on_camera_frames_and_the_volume(tmp_path):
-    arrays = _arrays()
+    arrays = pred_arrays()
     s4 = _mask(arrays, [4], "walking2")
     cams = _write_capture(tmp_path / "capture", arrays["joints"][s4], FRAMES)
     tc.calibration_path(tmp_path / "capture").unlink()  # the cameras come from the examples
-    workdir = _workdir(tmp_path, arrays)
+    workdir = pred_workdir(tmp_path, arrays)
     source = _source(arrays, cams)
     asked = []
 
@@ -275,7 +242,7 @@ def test_pictures_on_camera_frames_and_the_volume(tmp_path):
 
 def test_frames_cut_at_the_start_are_found(tmp_path, caplog):
     """The dataset kept the last FRAMES frames ('end' alignment): videos are 2 frames longer."""
-    arrays = _arrays()
+    arrays = pred_arrays()
     s4 = _mask(arrays, [4], "walking2")
     truth = arrays["joints"][s4]
     long_truth = np.concatenate([truth[:2] + 1.0, truth])

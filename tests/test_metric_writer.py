@@ -15,7 +15,7 @@ import pytest
 from experiments import demo
 from tcjax.training import stages, trainer
 from tcjax.training.metric_writer import JSONL_NAME, TENSORBOARD_DIR, MetricWriter
-from tests.test_train import fusion_data
+from tests.helpers import fusion_data
 
 TAGS = {"loss", "mpjpe_mm", "learning_rate", "examples_per_s", "val_mpjpe_mm"}
 

@@ -24,7 +24,7 @@ from tcjax import launch
 from tcjax.data import input as tcinput
 from tcjax.training import distributed, stages
 from tests import multiprocess_run
-from tests.test_train import _numpy, _restore, _step_lines, stage_tasks, tiny_config
+from tests.helpers import array_values, restore_state, stage_tasks, step_lines, tiny_config
 
 REPO = Path(__file__).resolve().parents[1]
 RTOL, ATOL = 1e-5, 1e-7
@@ -137,7 +137,7 @@ def assert_same_run(expected: Path, got: Path, tasks: dict[str, object]) -> None
     logged metrics and checkpoints, and for a pipeline the same summary, estimates and
     predictions."""
     for run, task in tasks.items():
-        want, have = _step_lines(expected / run), _step_lines(got / run)
+        want, have = step_lines(expected / run), step_lines(got / run)
         assert [x["step"] for x in have] == [x["step"] for x in want], run
         for a, b in zip(want, have, strict=True):
             assert a.keys() == b.keys(), run
@@ -145,7 +145,7 @@ def assert_same_run(expected: Path, got: Path, tasks: dict[str, object]) -> None
                 _close(a[key], b[key], f"{run} step {a['step']} {key}")
         for step in sorted({int(p.name) for p in (expected / run / "checkpoints").iterdir()
                             if p.name.isdigit()}):
-            a, b = _restore(expected / run, task, step), _restore(got / run, task, step)
+            a, b = restore_state(expected / run, task, step), restore_state(got / run, task, step)
             for x, y in zip(_leaves(a), _leaves(b), strict=True):
                 _close(x, y, f"{run} checkpoint {step}")
         for path in sorted((expected / run / "estimates").glob("*.npy")):
@@ -167,7 +167,7 @@ def assert_same_run(expected: Path, got: Path, tasks: dict[str, object]) -> None
 def _leaves(state) -> list[np.ndarray]:
     import jax
 
-    return [_numpy(x) for x in jax.tree.leaves(state)]
+    return [array_values(x) for x in jax.tree.leaves(state)]
 
 
 def _layout(path: Path, layout: dict) -> Path:
@@ -188,7 +188,7 @@ def test_two_processes_train_as_two_devices_and_resume_after_kill_9(tmp_path):
     procs = two_processes(tmp_path / "two_processes", layout, linger="fusion:2")
     survivor_s = kill_one_after_checkpoint(procs, tmp_path / "two_processes", victim=1)
     print(f"process 0 exited {survivor_s:.1f} s after process 1 was killed")
-    lines = _step_lines(tmp_path / "two_processes" / "fusion")
+    lines = step_lines(tmp_path / "two_processes" / "fusion")
     assert [x["step"] for x in lines] == [1, 2, 2]  # killed after step 2's checkpoint
     _finish(two_processes(tmp_path / "two_processes", layout))
     task = stages.fusion_task(tiny_config().fusion, 21)

@@ -19,38 +19,27 @@ import numpy as np
 import optax
 import pytest
 
-from experiments import demo
 from tcjax.data import input as tcinput
 from tcjax.geometry import metrics
 from tcjax.training import folds, pipeline, stages, trainer
 from tcjax.training.checkpoint import LayoutMismatchError, StageCheckpoints
-from tcjax.util import files
 from tests.fake_capture import FakeCapture
+from tests.helpers import (
+    PAPER_STAGES,
+    array_values,
+    fake_sources,
+    fusion_fit,
+    restore_state,
+    stage_tasks,
+    step_lines,
+    tiny_config,
+)
 
 REPO = Path(__file__).resolve().parents[1]
-PAPER_STAGES = [stage for stage in stages.STAGES if stage.selector != "tricpm"]
-"""The runs of the demo's config.stages (the Tri-CPM runs: tests/test_tricpm.py)."""
 STREAMS = ("pvh", "imu", "pvh_tsp", "imu_tsp", "average", "fused", "mean_pose")
 # The predictions file's keys in the order written: an appended stream keeps the others' places.
 NPZ_KEYS = ("subject", "sequence", "frame", "joints", "centre",
             "imu", "pvh", "pvh_tsp", "imu_tsp", "fused", "average", "mean_pose", "cameras")
-
-
-def tiny_config():
-    """The demo's protocol (whole validation takes, two folds, the IMU placed on vision) on
-    ``fake_sources``: s1/acting1 validates, three takes train."""
-    config = demo.get_config("runlocal")
-    config.data.val_takes = ("s1/acting1",)
-    return config
-
-
-def fake_sources():
-    return {"train": FakeCapture(subjects=(1, 2), num_frames=8, seed=0),
-            "test": FakeCapture(subjects=(4,), num_frames=7, seed=1)}  # 14: a padded batch
-
-
-def stage_tasks(config) -> dict[str, trainer.Task]:
-    return {stage.name: stage.task(config, 21) for stage in PAPER_STAGES}
 
 
 @pytest.fixture(scope="module")
@@ -263,28 +252,6 @@ def test_l2_loss_is_eq5_summed_over_coordinates_averaged_over_joints():
     assert float(trainer.batch_mpjpe_mm(pred, target)) == pytest.approx(metrics.mpjpe(pred, target))
 
 
-def _restore(workdir: Path, task, step: int):
-    checkpoints = StageCheckpoints(workdir / "checkpoints")
-    try:
-        return checkpoints.restore(
-            step, trainer.abstract_state(trainer.trainer_for(task, trainer.make_mesh())))
-    finally:
-        checkpoints.close()
-
-
-def _numpy(x: jax.Array) -> np.ndarray:
-    """An array's values; RNG keys (an RNN's carry stream) as their raw data."""
-    if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-        x = jax.random.key_data(x)
-    return np.asarray(x)
-
-
-def _step_lines(workdir: Path) -> list[dict]:
-    """The metrics a run logged, without wall-clock throughput."""
-    lines = [json.loads(x) for x in (workdir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in x.items() if k != "examples_per_s"} for x in lines]
-
-
 def test_resume_and_a_second_run_with_one_seed_repeat_every_step(trained, tmp_path):
     # The ConvNet is stopped after step 1 and resumed (parameters, optimiser state, the data
     # iterator, and keys that depend on the step only); the later stages then run afresh.
@@ -294,16 +261,16 @@ def test_resume_and_a_second_run_with_one_seed_repeat_every_step(trained, tmp_pa
     config.stages = ("pvh",)
     config.pvh.train.num_steps = 1
     pipeline.train_and_evaluate(config, tmp_path, sources.__getitem__)
-    assert _step_lines(tmp_path / "pvh")[-1]["step"] == 1
+    assert step_lines(tmp_path / "pvh")[-1]["step"] == 1
     resumed = pipeline.train_and_evaluate(tiny_config(), tmp_path, sources.__getitem__)
     assert resumed["stages"] == summary["stages"]
     for name, task in stage_tasks(tiny_config()).items():
         # The interrupted ConvNet also validated at its early stop (step 1); the rest is equal.
-        lines = [x for x in _step_lines(tmp_path / name) if "loss" in x or x["step"] == 2]
-        assert lines == _step_lines(workdir / name), name
-        a, b = _restore(workdir / name, task, 2), _restore(tmp_path / name, task, 2)
+        lines = [x for x in step_lines(tmp_path / name) if "loss" in x or x["step"] == 2]
+        assert lines == step_lines(workdir / name), name
+        a, b = restore_state(workdir / name, task, 2), restore_state(tmp_path / name, task, 2)
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-            np.testing.assert_array_equal(_numpy(x), _numpy(y), err_msg=name)
+            np.testing.assert_array_equal(array_values(x), array_values(y), err_msg=name)
     for stream in STREAMS:
         np.testing.assert_array_equal(np.load(tmp_path / "predictions" / "test.npz")[stream],
                                       np.load(workdir / "predictions" / "test.npz")[stream])
@@ -391,42 +358,13 @@ def test_batch_size_must_split_over_devices(tmp_path):
                     tmp_path, None, three_devices)
 
 
-def fusion_data(workdir: Path) -> trainer.Data:
-    """Windows of two noisy copies of a fake capture's joints, as the fusion layer reads them:
-    16 training rows, the rest for validation (files under ``workdir``, written when missing:
-    a second call, or another process after the first, only reads them)."""
-    frames = tcinput.FrameArrays(workdir / "cache")
-    tcinput.cache_frames(FakeCapture(subjects=(1,), num_frames=12), frames)
-    rng = np.random.default_rng(0)
-    streams = []
-    for name in ("a", "b"):
-        noise = rng.normal(scale=0.05, size=frames["joints"].shape).astype(np.float32)
-        if not (workdir / f"{name}.npy").exists():
-            files.write_npy(workdir / f"{name}.npy", frames["joints"][:] + noise)
-        streams.append(tcinput.NpyArray(workdir / f"{name}.npy"))
-    rows = np.arange(len(frames))[:, None]
-    return trainer.Data(tcinput.WindowSource(frames, streams, rows[:16]),
-                        tcinput.WindowSource(frames, streams, rows[16:]))
-
-
-def fusion_fit(workdir: Path) -> list[dict]:
-    """Two fusion steps of batch 4 on random streams; returns the logged metrics."""
-    data = fusion_data(workdir)
-    config = tiny_config()
-    config.fusion.train.update(batch_size=4, eval_batch_size=4)
-    keys = tuple(jax.random.split(jax.random.key(3), 3))
-    trainer.fit(stages.fusion_task(config.fusion, 21), data, config.fusion.train,
-                workdir / "fusion", keys, trainer.make_mesh())
-    return _step_lines(workdir / "fusion")
-
-
 _SHARDED = textwrap.dedent("""
     import json, sys
     from pathlib import Path
     import jax
-    from tests import test_train
+    from tests import helpers
     assert jax.device_count() == 2, jax.devices()
-    print(json.dumps(test_train.fusion_fit(Path(sys.argv[1]))))
+    print(json.dumps(helpers.fusion_fit(Path(sys.argv[1]))))
 """)
 
 

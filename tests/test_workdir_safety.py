@@ -15,7 +15,7 @@ from tcjax.data import input as tcinput
 from tcjax.training import pipeline
 from tcjax.training import workdir as tcworkdir
 from tests.fake_capture import FakeCapture
-from tests.test_train import tiny_config
+from tests.helpers import tiny_config
 
 
 def sources(seed: int = 0) -> dict[str, FakeCapture]:
