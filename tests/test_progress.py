@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import time
 
 from tqdm import tqdm
 
@@ -25,8 +26,29 @@ def test_a_bar_in_a_log_redraws_when_it_opens_and_closes_only():
     assert "5000/5000" in text.rsplit("\r", 1)[1] and text.endswith("\n")
 
 
-def test_a_terminal_keeps_tqdm_s_interval_unless_told():
-    assert progress.bar_options(_Terminal())["mininterval"] == 0.1
-    assert progress.bar_options(_Terminal(), terminal_interval_s=1.0)["mininterval"] == 1.0
-    assert progress.bar_options(io.StringIO())["mininterval"] == progress.LOG_INTERVAL_S
+def _redraws(stream, **options) -> int:
+    """How often a bar of 4 updates 0.12 s apart (over tqdm's 0.1 s interval) draws itself."""
+    with tqdm(total=4, desc="steps", **progress.bar_options(stream, **options)) as bar:
+        for _ in range(4):
+            time.sleep(0.12)
+            bar.update(1)
+    return stream.getvalue().count("\r")
+
+
+def test_a_terminal_bar_redraws_at_each_update_unless_told_or_set_to_log(monkeypatch):
+    monkeypatch.delenv(progress.AS_LOG_ENV, raising=False)
+    assert _redraws(_Terminal()) == 6  # opened, each of the 4 updates, closed
+    assert _redraws(_Terminal(), terminal_interval_s=60.0) == 2
+    assert _redraws(io.StringIO()) == 2
+    monkeypatch.setenv(progress.AS_LOG_ENV, "1")  # processes sharing one terminal
+    assert _redraws(_Terminal()) == 2
+
+
+def test_only_a_stream_that_says_it_is_a_tty_is_a_terminal():
+    class _Closed(_Terminal):
+        def isatty(self) -> bool:
+            raise ValueError("I/O operation on closed file")
+
+    assert progress.is_terminal(_Terminal())
+    assert not progress.is_terminal(io.StringIO()) and not progress.is_terminal(_Closed())
     assert not progress.is_terminal(None) and not progress.is_terminal(object())

@@ -1,50 +1,20 @@
-"""tcjax.geometry.skeleton: validation, lookups, and the TotalCapture constants against a capture's
-files."""
+"""tcjax.geometry.skeleton: validation, lookups, and the TotalCapture constants: their documented
+layout and the geometry of the rest pose."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from tcjax.geometry import skeleton as sk
 from tcjax.geometry.skeleton import Skeleton
 from tests.oracles.kinematics_numpy import rest_positions
 
-# A capture in TotalCapture's own layout, committed with the tfds builder. Its files are parsed here
-# plainly (not with tcjax.formats), so the constants are checked against the files as written.
-DUMMY_CAPTURE = Path(__file__).resolve().parents[1] / "data_pipelines/total_capture/dummy_data"
-TAKES = sorted(p.parent for p in DUMMY_CAPTURE.glob("s*/*/gt_skel_gbl_pos.txt"))
-
-
-def read_joint_table(path: Path) -> tuple[list[str], np.ndarray]:
-    """A gt_skel_gbl_*.txt file: the header's joint names and the values (T, J, G), G = 3 or 4."""
-    header, *rows = path.read_text().splitlines()
-    values = [[field.split() for field in row.split("\t")] for row in rows]
-    return header.split("\t"), np.array(values, dtype=float)
-
-
-def site_names(path: Path) -> list[str]:
-    """The sensor names of a .sensors file's first frame (header "S F", frame number, S rows) or of
-    a calib_imu_*.txt file (header "S", S rows): the first field of each row."""
-    lines = path.read_text().splitlines()
-    count = int(lines[0].split()[0])
-    first = 2 if path.suffix == ".sensors" else 1
-    return [line.split("\t")[0] for line in lines[first:first + count]]
-
-
-def bone_directions(take: Path) -> np.ndarray:
-    """(T, J, J, 3): unit vectors from joint p to joint c in p's local frame at ``[:, c, p]``,
-    from the take's ground-truth positions and global orientations (quaternions xyzw)."""
-    _, positions = read_joint_table(take / "gt_skel_gbl_pos.txt")
-    _, xyzw = read_joint_table(take / "gt_skel_gbl_ori.txt")
-    R_global = Rotation.from_quat(xyzw.reshape(-1, 4)).as_matrix().reshape(*xyzw.shape[:2], 3, 3)
-    bones = positions[:, :, None] - positions[:, None, :]  # [t, c, p] = p_c − p_p
-    local = np.einsum("tpki,tcpk->tcpi", R_global, bones)
-    with np.errstate(invalid="ignore"):  # c = p: no bone
-        return local / np.linalg.norm(local, axis=-1, keepdims=True)
+DATASET_PAGE = Path(__file__).resolve().parents[1] / "docs" / "totalcapture.md"
+"""The page that states TotalCapture's file layout: its joint table and its IMU site list."""
 
 
 def chain() -> Skeleton:
@@ -119,28 +89,20 @@ def test_a_non_totalcapture_tree_fits_the_class():
 # --- TotalCapture constants ----------------------------------------------------------------------
 
 
-def test_totalcapture_names_are_the_ground_truth_files_columns():
-    assert TAKES, f"no takes under {DUMMY_CAPTURE}"
-    for take in TAKES:
-        for name in ("gt_skel_gbl_pos.txt", "gt_skel_gbl_ori.txt"):
-            assert read_joint_table(take / name)[0] == list(sk.TOTALCAPTURE_21.names), take / name
-
-
-# Above the files' 9-digit rounding (≈4e-6 for the true parent) and well below the nearest wrong
-# parent (≈4.5e-4: a grandparent along the spine, whose frame is turned only slightly).
-DIRECTION_ATOL = 3e-5
-
-
-def test_parents_and_offset_directions_agree_with_the_ground_truth():
-    # The data names each joint's parent: the one joint in whose frame the bone to it points,
-    # in every frame, along the rest offset's direction (the ori files' local axes).
+def test_the_joints_parents_and_imu_sites_are_the_documented_ones():
+    # The committed dummy capture cannot check these: tcjax.synth wrote its files from these very
+    # constants. docs/totalcapture.md states the real release's layout, written by hand: the joint
+    # table ("| # | joint | parent |", twice per row) and the sentence listing the sites.
+    page = DATASET_PAGE.read_text()
+    cells = re.findall(r"\| (\d+) \| (\w+) \| (\w+|— \(root\)) ", page)
+    table = {int(k): (name, parent) for k, name, parent in cells}
+    assert sorted(table) == list(range(21)), f"{DATASET_PAGE}: the joint table's rows"
     s = sk.TOTALCAPTURE_21
-    for take in TAKES:
-        directions = bone_directions(take)
-        for j in range(1, s.num_joints):
-            error = np.abs(directions[:, j] - s.offsets[j] / np.linalg.norm(s.offsets[j]))
-            fits = np.flatnonzero(error.max(axis=(0, 2)) < DIRECTION_ATOL)  # NaN at p = j: no fit
-            assert [s.names[p] for p in fits] == [s.names[s.parents[j]]], (take, s.names[j])
+    assert [table[k][0] for k in range(21)] == list(s.names)
+    assert [table[k][1] for k in range(21)] == ["— (root)"] + [s.names[p] for p in s.parents[1:]]
+    listed = re.search(r"Sites, in the order of every IMU file: ([^(]+) \(", page)
+    assert listed, f"{DATASET_PAGE}: no sentence listing the IMU sites"
+    assert tuple(re.split(r",\s+", listed.group(1).strip())) == sk.IMU_SITES
 
 
 def test_rest_offsets_lie_on_the_documented_local_axes():
@@ -184,14 +146,6 @@ def test_rest_root_rotation_stands_the_tpose_upright():
     np.testing.assert_allclose(p[list(hands), 1], y[s.index("Spine3")])
     span = p[hands[0], 0] - p[hands[1], 0]
     assert 1.2 < span < 1.7  # wrist to wrist; the arm span with hands is about the height
-
-
-def test_imu_sites_are_the_sensor_files_rows():
-    files = [f for take in TAKES for f in sorted(take.glob("*.sensors"))
-             + sorted(take.glob("*_calib_imu_*.txt"))]  # fmt: skip
-    assert len(files) == 4 * len(TAKES)
-    for path in files:
-        assert site_names(path) == list(sk.IMU_SITES), path
 
 
 def test_imu_bones_run_from_a_joint_to_its_child():
