@@ -58,6 +58,7 @@ from tcjax.geometry import cameras as cameras_lib
 from tcjax.geometry import rotations
 from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21, imu_joint_indices
 from tcjax.streams import imu
+from tcjax.streams import volumes as volumes_lib
 from tcjax.util import progress
 
 logger = logging.getLogger("tcjax.view")
@@ -397,9 +398,9 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
                                    win.slices[f"cam{k}"].stop) for k in inputs.numbers]
     mattes = sequence_lib.frame_mattes(entry, inputs.matte_source, options, win.slices,
                                        inputs.numbers)
-    hw, working = sequence_lib.working_cameras(inputs.cams, options)
+    hw, working = volumes_lib.working_cameras(inputs.cams, options.matte_width)
     rig = cameras_lib.stack_cameras(working)
-    box = sequence_lib.search_box(inputs.cams, options.search_y_m)
+    box = volumes_lib.search_box(inputs.cams, options.search_y_m)
     imu_sites = list(imu_joint_indices(TOTALCAPTURE_21))
     pale = (_PALE * _AXIS_COLOURS + (1 - _PALE) * 255).astype(np.uint8)
     chunk = max(1, options.chunk_frames)
@@ -416,7 +417,7 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
                                             strict=True):
                 rgb = cv2.cvtColor(undistorted(image, cam), cv2.COLOR_BGR2RGB)
                 rec.log(f"world/cameras/cam{k}/image", rr.Image(rgb).compress(jpeg_quality=85))
-                grey = undistorted(sequence_lib.downsample_matte(matte, (cam.height, cam.width)),
+                grey = undistorted(volumes_lib.downsample_matte(matte, (cam.height, cam.width)),
                                    cam)
                 rec.log(f"world/cameras/cam{k}/matte",
                         rr.Image(grey, color_model="L", opacity=0.5, draw_order=1.0))
@@ -430,7 +431,7 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
                 for stream, est in run.streams.items():
                     _log_skeleton(rec, rr, f"world/estimates/{stream}", est[run_row[f]],
                                   _STREAM_COLOURS.get(stream, (255, 255, 255)))
-            pending.append((f, [sequence_lib.downsample_matte(m, hw) for m in frame_mattes]))
+            pending.append((f, [volumes_lib.downsample_matte(m, hw) for m in frame_mattes]))
             if len(pending) == chunk:
                 _log_pvh(rec, rr, pending, rig, box, options, pvh_threshold)
                 pending = []
@@ -456,7 +457,7 @@ def _log_pvh(rec, rr, pending: Sequence[tuple[int, list[np.ndarray]]], rig: came
     mattes = np.stack([np.stack(m) for _, m in pending])
     padded = np.zeros((max(options.chunk_frames, len(mattes)), *mattes.shape[1:]), mattes.dtype)
     padded[:len(mattes)] = mattes
-    centres, volumes = sequence_lib.centres_and_volumes(padded, rig, box, options)
+    centres, volumes = volumes_lib.centres_and_volumes(padded, rig, box, options)
     for (f, _), centre, volume in zip(pending, centres, volumes, strict=False):
         rec.set_time("frame", sequence=f)
         if np.isnan(centre).any():

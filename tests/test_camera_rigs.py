@@ -22,6 +22,7 @@ from tcjax.data import protocol
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry.cameras import make_camera
 from tcjax.streams import pvh
+from tcjax.streams import volumes as volumes_lib
 from tcjax.training import pipeline
 from tests.conftest import DUMMY
 
@@ -112,7 +113,7 @@ def test_the_search_box_is_centred_where_the_cameras_look(azimuths_deg):
         centre = target + np.array([5 * np.cos(a), 1.5, 5 * np.sin(a)])
         R = look_at(centre, target)
         cams.append(make_camera(1000, 1000, 960, 540, R, -R @ centre))
-    lo, hi = sequence.search_box(cams, (-0.1, 2.5))
+    lo, hi = volumes_lib.search_box(cams, (-0.1, 2.5))
     np.testing.assert_allclose((lo + hi)[[0, 2]] / 2, target[[0, 2]], atol=1e-5)
     np.testing.assert_allclose((hi - lo)[[0, 2]], [5.0, 5.0], atol=1e-5)
     np.testing.assert_allclose([lo[1], hi[1]], [-0.1, 2.5], atol=1e-6)
@@ -140,8 +141,8 @@ def test_the_paper_reads_volumes_sampled_as_the_paper_says():
     options = {c.name: c.options for c in Builder.BUILDER_CONFIGS}
     assert (options["pvh_paper"].pvh_voxel_m, options["pvh_paper"].matte_width) == (0.01, None)
     assert (options["pvh"].pvh_voxel_m, options["pvh"].matte_width) == (0.02, 240)
-    assert sequence.matte_size(1080, 1920, None) == (1080, 1920)
-    assert sequence.matte_size(1080, 1920, 240) == (135, 240)
+    assert volumes_lib.matte_size(1080, 1920, None) == (1080, 1920)
+    assert volumes_lib.matte_size(1080, 1920, 240) == (135, 240)
     assert paper.get_config().data.name == "total_capture/pvh_paper"
 
 

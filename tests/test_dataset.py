@@ -22,6 +22,7 @@ from tcjax.formats import totalcapture as tc
 from tcjax.geometry import rotations
 from tcjax.geometry.cameras import make_camera, project
 from tcjax.geometry.skeleton import TOTALCAPTURE_21
+from tcjax.streams import volumes as volumes_lib
 from tests.oracles import kinematics_numpy
 
 # ----------------------------------------------------------------------------- protocol
@@ -66,18 +67,18 @@ def test_rest_offsets_rejects_mismatched_shapes():
 
 
 def test_matte_size_keeps_aspect_and_never_upsamples():
-    assert sequence.matte_size(1080, 1920, 240) == (135, 240)
-    assert sequence.matte_size(54, 96, 240) == (54, 96)
+    assert volumes_lib.matte_size(1080, 1920, 240) == (135, 240)
+    assert volumes_lib.matte_size(54, 96, 240) == (54, 96)
 
 
 def test_downsample_matte_is_the_block_mean():
     rng = np.random.default_rng(1)
     matte = rng.uniform(0, 1, (4, 6)).astype(np.float32)
-    small = sequence.downsample_matte(matte, (2, 3))
+    small = volumes_lib.downsample_matte(matte, (2, 3))
     blocks = matte.reshape(2, 2, 3, 2).mean(axis=(1, 3))
     np.testing.assert_array_equal(small, np.round(blocks * 255).astype(np.uint8))
     np.testing.assert_array_equal(
-        sequence.downsample_matte(matte, (4, 6)), np.round(matte * 255).astype(np.uint8)
+        volumes_lib.downsample_matte(matte, (4, 6)), np.round(matte * 255).astype(np.uint8)
     )
 
 
@@ -114,7 +115,7 @@ def test_camera_keys_are_enough_for_opencv():
 
 def test_fill_missing_centres_carries_the_last_found():
     c = np.array([[np.nan] * 3, [1, 2, 3], [np.nan] * 3, [4, 5, 6]], np.float32)
-    out = sequence.fill_missing_centres(c, np.zeros(3))
+    out = volumes_lib.fill_missing_centres(c, np.zeros(3))
     np.testing.assert_array_equal(out, [[0, 0, 0], [1, 2, 3], [1, 2, 3], [4, 5, 6]])
 
 
@@ -126,7 +127,7 @@ def test_search_box_lies_inside_the_camera_ring():
         for x in (-4.0, 4.0)
         for z in (-4.0, 4.0)
     ]
-    lo, hi = sequence.search_box(cams, (-0.1, 2.5))
+    lo, hi = volumes_lib.search_box(cams, (-0.1, 2.5))
     np.testing.assert_allclose(lo, [-2, -0.1, -2], atol=1e-6)
     np.testing.assert_allclose(hi, [2, 2.5, 2], atol=1e-6)
 

@@ -9,6 +9,7 @@ import pytest
 from data_pipelines.total_capture import sequence
 from data_pipelines.total_capture.options import BuildOptions
 from tcjax.formats import totalcapture as tc
+from tcjax.streams import volumes as volumes_lib
 
 
 def _mattes(capture, options):
@@ -17,7 +18,7 @@ def _mattes(capture, options):
     inputs = sequence.sequence_inputs(entry, index.calibration, options)
     streams = sequence.frame_mattes(entry, inputs.matte_source, options,
                                     inputs.alignment.slices, inputs.numbers)
-    hw, _ = sequence.working_cameras(inputs.cams, options)
+    hw, _ = volumes_lib.working_cameras(inputs.cams, options.matte_width)
     return [[m for m in s] for s in streams], hw
 
 
@@ -29,8 +30,9 @@ def test_a_matting_width_mattes_the_downsampled_frames(capture):
     small, _ = _mattes(capture, BuildOptions(matte_width=64, matting_width=96))
     assert hw == (36, 64)
     assert full[0][0].shape == (72, 128) and small[0][0].shape == (54, 96)
-    a = np.stack([[sequence.downsample_matte(m, hw) for m in cam] for cam in full]).astype(float)
-    b = np.stack([[sequence.downsample_matte(m, hw) for m in cam] for cam in small]).astype(float)
+    down = volumes_lib.downsample_matte
+    a = np.stack([[down(m, hw) for m in cam] for cam in full]).astype(float)
+    b = np.stack([[down(m, hw) for m in cam] for cam in small]).astype(float)
     assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.7
     assert 0.2 < b.sum() / a.sum() < 0.9
 

@@ -24,12 +24,12 @@ from typing import Any
 import numpy as np
 
 from data_pipelines.human36m.options import BuildOptions
-from data_pipelines.total_capture import sequence as tc_sequence
 from tcjax.data.protocol import camera_arrays
 from tcjax.data.protocol_h36m import CAMERA_IDS, H36M_17
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry import cameras as cameras_lib
+from tcjax.streams import volumes as volumes_lib
 
 logger = logging.getLogger(__name__)
 
@@ -120,7 +120,7 @@ def working_rig(plan: SequencePlan, options: BuildOptions
                 ) -> tuple[tuple[int, int], cameras_lib.Camera]:
     """The working mattes' (h, w) and the stacked cameras rescaled to them (what the PVH uses)."""
     h, w = plan.common_hw
-    hw = tc_sequence.matte_size(h, w, options.matte_width)
+    hw = volumes_lib.matte_size(h, w, options.matte_width)
     cams = [cameras_lib.scale_image(jax_free_camera(c), hw[1] / w, hw[0] / h)
             for c in common_cameras(plan)]
     return hw, cameras_lib.stack_cameras(cams)
@@ -134,7 +134,7 @@ def frame_mattes(plan: SequencePlan, frames: Sequence[int], hw: tuple[int, int])
     for c, cam_id in enumerate(CAMERA_IDS):
         path = plan.entry.masks[cam_id]
         for b, mask in enumerate(h36m.iter_masks(path, [int(f) for f in frames])):
-            out[b, c] = tc_sequence.downsample_matte(mask[:H, :W].astype(np.float32), hw)
+            out[b, c] = volumes_lib.downsample_matte(mask[:H, :W].astype(np.float32), hw)
     return out
 
 
@@ -143,7 +143,7 @@ def performer_centres(plan: SequencePlan, options: BuildOptions
     """(frames (B,), centres (B, 3) m, volumes (B, G, G, G) uint8 or None) per chunk of kept
     frames; centres found without ground truth, missing ones filled with the last found."""
     hw, rig = working_rig(plan, options)
-    box = tc_sequence.search_box(common_cameras(plan), options.search_y_m)
+    box = volumes_lib.search_box(common_cameras(plan), options.search_y_m)
     kept = plan.kept_frames(options.stride)
     last = (box[0] + box[1]) / 2
     missing = 0
@@ -152,13 +152,14 @@ def performer_centres(plan: SequencePlan, options: BuildOptions
         frames = kept[start:start + B]
         chunk = np.zeros((B, len(CAMERA_IDS), *hw), np.uint8)  # padded: one compiled shape
         chunk[:len(frames)] = frame_mattes(plan, frames, hw)
-        centres, volumes = tc_sequence.centres_and_volumes(chunk, rig, box, options)
+        centres, volumes = volumes_lib.centres_and_volumes(
+            chunk, rig, box, options, with_volumes=options.output == "pvh")
         centres = centres[:len(frames)]
         missing += int(np.isnan(centres).any(axis=1).sum())
-        centres = tc_sequence.fill_missing_centres(centres, last)
+        centres = volumes_lib.fill_missing_centres(centres, last)
         last = centres[-1]
         yield frames, centres, None if volumes is None else volumes[:len(frames)]
-    tc_sequence.check_performer_found(plan.entry.label, missing, len(kept), options)
+    volumes_lib.check_performer_found(plan.entry.label, missing, len(kept), options)
 
 
 def pvh_examples(plan: SequencePlan, options: BuildOptions

@@ -36,42 +36,21 @@ from tcjax.data.protocol import camera_arrays, sequence_label
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry import cameras as cameras_lib
 from tcjax.streams import crops as crops_lib
-from tcjax.streams import matting, pvh
+from tcjax.streams import matting
+from tcjax.streams.volumes import (
+    check_performer_found,
+    downsample_matte,
+    fill_missing_centres,
+    find_centres,
+    matte_size,
+    pvh_volumes,
+    search_box,
+    working_cameras,
+)
 
 logger = logging.getLogger(__name__)
 
 # ----------------------------------------------------------------------------- mattes
-
-
-def matte_size(height: int, width: int, matte_width: int | None) -> tuple[int, int]:
-    """(h, w) of the working mattes for ``height × width`` images: width ``min(width,
-    matte_width)`` (``width`` itself for None), the height keeping the aspect ratio (at least 1
-    pixel)."""
-    w = int(width) if matte_width is None else min(int(width), int(matte_width))
-    h = max(1, int(round(height * w / width)))
-    return h, w
-
-
-def downsample_matte(matte_HxW: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """A soft matte (H, W) float in [0, 1] → (h, w) uint8 ×255, area-averaged (each small pixel is
-    the mean occupancy of the pixels it covers, which is what the PVH samples)."""
-    h, w = hw
-    matte = np.asarray(matte_HxW, np.float32)
-    if matte.ndim != 2:
-        raise ValueError(f"matte_HxW: expected a 2-D array, got shape {matte.shape}")
-    if matte.shape != (h, w):
-        matte = cv2.resize(matte, (w, h), interpolation=cv2.INTER_AREA)
-    return np.round(np.clip(matte, 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
-def working_cameras(
-    cams: Sequence[cameras_lib.Camera], options: BuildOptions
-) -> tuple[tuple[int, int], list[cameras_lib.Camera]]:
-    """The working mattes' (h, w) under ``options.matte_width`` and ``cams`` rescaled to them:
-    the cameras the PVH projects through."""
-    H, W = int(cams[0].height), int(cams[0].width)
-    hw = matte_size(H, W, options.matte_width)
-    return hw, [cameras_lib.scale_image(c, hw[1] / W, hw[0] / H) for c in cams]
 
 
 def _area_resize(image_HxWx3: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
@@ -194,130 +173,6 @@ def read_motion(
         "imu_ref_wxyz": ref.quat_wxyz_Sx4,
     }
     return per_frame, per_sequence
-
-
-# ----------------------------------------------------------------------------- the performer
-
-
-def search_box(
-    cams: Sequence[cameras_lib.Camera], y_range_m: tuple[float, float], shrink: float = 0.5
-) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) (3,) metres of the box where the performer is looked for; vertically
-    ``y_range_m`` (the Vicon world has +y up and the floor at y = 0).
-
-    Horizontally it is centred where the cameras look: the point nearest, in least squares, to
-    every optical axis seen from above (the capture area, whether the cameras surround it or
-    stand on one side of it), and reaches ``shrink`` of the median camera distance from it (the
-    middle half of a ring of cameras). Cameras whose axes are near parallel have no such point:
-    then the box is the middle ``shrink`` of the box spanned by the camera centres.
-    """
-    centres = np.stack([np.asarray(cameras_lib.camera_centre(c), np.float64) for c in cams])
-    axes = np.stack([np.asarray(c.R, np.float64)[2] for c in cams])  # optical axis, world
-    ground, look = centres[:, [0, 2]], axes[:, [0, 2]]
-    norms = np.linalg.norm(look, axis=1)
-    tilted = norms > 1e-6  # a camera looking straight down has no horizontal axis
-    look = look[tilted] / norms[tilted, None]
-    normal = np.eye(2)[None] - look[:, :, None] * look[:, None, :]  # projects off each axis
-    A = normal.sum(0)
-    if len(look) >= 2 and np.linalg.eigvalsh(A)[0] > 0.1 * len(look):
-        middle = np.linalg.solve(A, np.einsum("cij,cj->i", normal, ground[tilted]))
-        reach = shrink * np.median(np.linalg.norm(ground - middle, axis=1))
-        mid = np.array([middle[0], 0.0, middle[1]])
-        half = np.array([reach, 0.0, reach])
-    else:
-        mid = (centres.max(0) + centres.min(0)) / 2
-        half = shrink * (centres.max(0) - centres.min(0)) / 2
-    lo = np.array([mid[0] - half[0], y_range_m[0], mid[2] - half[2]], np.float32)
-    hi = np.array([mid[0] + half[0], y_range_m[1], mid[2] + half[2]], np.float32)
-    return lo, hi
-
-
-def find_centres(
-    mattes_BxCxhxw: np.ndarray,
-    rig: cameras_lib.Camera,
-    box: tuple[np.ndarray, np.ndarray],
-    options: BuildOptions,
-) -> np.ndarray:
-    """Performer centres (B, 3) float32 m, NaN where no performer is seen: horizontally the
-    mattes' centroid, at ``options.centre_height_m`` above the floor unless that is None."""
-    centres = np.array(
-        pvh.find_performer_centre(
-            mattes_BxCxhxw,
-            rig,
-            box[0],
-            box[1],
-            voxel_size=options.search_voxel_m,
-            pool=1,  # the mattes are already area-downsampled to the working size
-            threshold=options.centre_threshold,
-        ),
-        np.float32,
-    )
-    if options.centre_height_m is not None:  # NaN rows (no performer) stay NaN
-        centres[:, 1] = np.where(np.isnan(centres[:, 1]), np.nan, options.centre_height_m)
-    return centres
-
-
-def pvh_volumes(
-    mattes_BxCxhxw: np.ndarray,
-    rig: cameras_lib.Camera,
-    centres_Bx3: np.ndarray,
-    box: tuple[np.ndarray, np.ndarray],
-    options: BuildOptions,
-) -> np.ndarray:
-    """PVH volumes (B, G, G, G) uint8 ×255 around ``centres_Bx3`` (``find_centres``'s, NaN rows
-    included: those frames get a volume at the box centre, empty wherever a view sees it)."""
-    at = np.where(np.isnan(centres_Bx3), (box[0] + box[1]) / 2, centres_Bx3).astype(np.float32)
-    volumes = pvh.pvh_volume(
-        mattes_BxCxhxw, rig, at, options.extent_m, options.pvh_voxel_m, options.grid_size
-    )
-    return np.round(np.clip(np.asarray(volumes), 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
-def centres_and_volumes(
-    mattes_BxCxhxw: np.ndarray,
-    rig: cameras_lib.Camera,
-    box: tuple[np.ndarray, np.ndarray],
-    options: BuildOptions,
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """``find_centres`` and, for the ``pvh`` output, ``pvh_volumes`` around them (None
-    otherwise)."""
-    centres = find_centres(mattes_BxCxhxw, rig, box, options)
-    if options.output != "pvh":
-        return centres, None
-    return centres, pvh_volumes(mattes_BxCxhxw, rig, centres, box, options)
-
-
-def check_performer_found(label: str, missing: int, num_frames: int, options: BuildOptions) -> None:
-    """ValueError naming the sequence ``label`` when none of its ``num_frames`` frames showed a
-    performer (``missing`` of them did not: every centre would be a guess); a warning with the
-    count when more than ``options.max_missing_centre_fraction`` of them did not."""
-    if missing >= num_frames:
-        raise ValueError(
-            f"{label}: no performer found in any of its {num_frames} frames (no voxel of the "
-            f"search box {options.search_y_m} m high reaches centre_threshold="
-            f"{options.centre_threshold} in the mattes); check the clean plates or the "
-            "sequence's mattes, the calibration, or BuildOptions.search_y_m/centre_threshold"
-        )
-    if missing > options.max_missing_centre_fraction * num_frames:
-        logger.warning(
-            "%s: NO PERFORMER FOUND in %d of %d frames (%.0f%%, above "
-            "max_missing_centre_fraction=%g); their volumes are centred on the last centre "
-            "found: check the mattes of this sequence",
-            label, missing, num_frames, 100 * missing / num_frames,
-            options.max_missing_centre_fraction,
-        )  # fmt: skip
-
-
-def fill_missing_centres(centres_Tx3: np.ndarray, previous_3: np.ndarray) -> np.ndarray:
-    """NaN rows (no performer found) take the last found centre, starting from ``previous_3``."""
-    out = np.array(centres_Tx3, np.float32)
-    last = np.asarray(previous_3, np.float32)
-    for t in range(len(out)):
-        if np.isnan(out[t]).any():
-            out[t] = last
-        else:
-            last = out[t]
-    return out
 
 
 class SharedCentres:
@@ -448,7 +303,7 @@ def build_sequence(
     T = alignment.num_frames
 
     per_frame, constants = read_motion(entry, alignment.slices)
-    hw, scaled = working_cameras(cams, options)
+    hw, scaled = working_cameras(cams, options.matte_width)
     constants |= _sequence_constants(skeleton, numbers, cams, scaled, options)
     rig = cameras_lib.stack_cameras(scaled)
 
