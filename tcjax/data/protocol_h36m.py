@@ -10,8 +10,9 @@ describes the release, its pitfalls and the example.
   and facebookresearch/VideoPose3D ``common/h36m_dataset.py`` (which keeps the complement of
   joints 4, 5, 9, 10, 11, 16, 20–24, 28–31 and rewires both shoulders to the thorax): checked
   against both (tests/test_h36m_formats.py holds the table).
-- ``ACTIONS``: the 15 canonical action names of the paper's Table 2; ``PROTOCOL``: train S1, S5,
-  S6, S7, S8 / test S9, S11; ``CAMERA_IDS``: the four cameras in their usual order.
+- ``PROTOCOL``: train S1, S5, S6, S7, S8 / test S9, S11. The release's own facts (``ACTIONS``,
+  ``CAMERA_IDS``, ``FPS``, ``SUBJECTS``, ``sequence_label``) live with its file layout in
+  ``tcjax.formats.human36m.layout`` and are re-exported here.
 - ``example_spec``: every array key of an example of config ``pvh`` or ``crops``.
 """
 
@@ -23,23 +24,19 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from tcjax.data.protocol import camera_spec, crop_spec
-
-FPS = 50.0
-"""Frame rate of the release's videos and poses (its D3_Positions are at the video rate)."""
-
-CAMERA_IDS: tuple[str, ...] = ("54138969", "55011271", "58860488", "60457274")
-"""The release's cameras in the usual order; ``camera_numbers`` 1..4 name them in examples."""
-
-ACTIONS: tuple[str, ...] = (
-    "Directions", "Discussion", "Eating", "Greeting", "Phoning", "Photo", "Posing", "Purchases",
-    "Sitting", "SittingDown", "Smoking", "Waiting", "WalkDog", "Walking", "WalkTogether",
-)  # fmt: skip
-"""The 15 canonical actions (Trumble et al. 2017, Table 2; VideoPose3D's spelling)."""
+from tcjax.formats.human36m.layout import (  # noqa: F401  the release's facts, re-exported
+    ACTIONS,
+    CAMERA_IDS,
+    FPS,
+    SUBJECTS,
+    sequence_label,
+)
 
 PROTOCOL: Mapping[str, tuple[int, ...]] = {"train": (1, 5, 6, 7, 8), "test": (9, 11)}
 """The usual protocol (Ionescu et al. 2014; Trumble et al. 2017, §4): split → subjects."""
 
-SUBJECTS: tuple[int, ...] = tuple(sorted(s for subjects in PROTOCOL.values() for s in subjects))
+if sorted(s for subjects in PROTOCOL.values() for s in subjects) != list(SUBJECTS):
+    raise AssertionError(f"PROTOCOL {PROTOCOL} must split the release's subjects {SUBJECTS}")
 
 H36M_32_PARENTS: tuple[int, ...] = (
     -1, 0, 1, 2, 3, 4, 0, 6, 7, 8, 9, 0, 11, 12, 13, 14, 12, 16, 17, 18, 19, 20, 19, 22, 12, 24,
@@ -137,8 +134,3 @@ def example_spec(config: str = "pvh", grid_size: int = 30, crop_px: int = 64) ->
     else:
         spec |= crop_spec(C, J, crop_px)
     return spec
-
-
-def sequence_label(subject: int, sequence: str) -> str:
-    """'S9/TakingPhoto 1': how metadata, logs and errors name a sequence (the release's stem)."""
-    return f"S{subject}/{sequence}"

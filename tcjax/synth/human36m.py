@@ -33,9 +33,9 @@ import cv2
 import jax
 import numpy as np
 
-from tcjax.data.protocol_h36m import ACTIONS, CAMERA_IDS, FPS, SUBJECTS
 from tcjax.formats import human36m as h36m
 from tcjax.formats import totalcapture as tc
+from tcjax.formats.human36m.layout import ACTIONS, CAMERA_IDS, FPS, SUBJECTS
 from tcjax.geometry import cameras as cameras_lib
 from tcjax.geometry.cameras import Camera
 from tcjax.geometry.skeleton import TOTALCAPTURE_21

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcjax.data.protocol_h36m import CAMERA_IDS
+from tcjax.formats.human36m.layout import CAMERA_IDS
 from tcjax.formats.human36m.world import H36M_TO_WORLD, MM
 from tcjax.formats.totalcapture.calibration import ROTATION_TOLERANCE
 from tcjax.formats.totalcapture.errors import FormatError, PathLike

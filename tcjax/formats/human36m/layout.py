@@ -27,8 +27,28 @@ import re
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
-from tcjax.data.protocol_h36m import ACTIONS, CAMERA_IDS, SUBJECTS, sequence_label
 from tcjax.formats.totalcapture.errors import PathLike
+
+FPS = 50.0
+"""Frame rate of the release's videos and poses (its D3_Positions are at the video rate)."""
+
+CAMERA_IDS: tuple[str, ...] = ("54138969", "55011271", "58860488", "60457274")
+"""The release's cameras in the usual order; ``camera_numbers`` 1..4 name them in examples."""
+
+ACTIONS: tuple[str, ...] = (
+    "Directions", "Discussion", "Eating", "Greeting", "Phoning", "Photo", "Posing", "Purchases",
+    "Sitting", "SittingDown", "Smoking", "Waiting", "WalkDog", "Walking", "WalkTogether",
+)  # fmt: skip
+"""The 15 canonical actions (Trumble et al. 2017, Table 2; VideoPose3D's spelling)."""
+
+SUBJECTS: tuple[int, ...] = (1, 5, 6, 7, 8, 9, 11)
+"""The subjects of the release (Ionescu et al. 2014): S2, S3, S4 and S10 were never published."""
+
+
+def sequence_label(subject: int, sequence: str) -> str:
+    """'S9/TakingPhoto 1': how metadata, logs and errors name a sequence (the release's stem)."""
+    return f"S{subject}/{sequence}"
+
 
 RENAMES: Mapping[str, str] = {"TakingPhoto": "Photo", "WalkingDog": "WalkDog"}
 """Action spellings of some subjects (S1's stems) → the canonical ``ACTIONS`` name."""
