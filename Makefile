@@ -86,10 +86,20 @@ bench: $(STAMP) $(TORCH_VENV)/.installed-stamp
 	$(PY) -m benchmarks.dataset_1080p
 
 # --- the pipeline: capture → tfds dataset → training → evaluation ------------------------------
-# Each step leaves a stamp, so a rerun redoes only what its inputs changed.
+# Each step leaves a stamp, so a rerun redoes only what its inputs changed: the dataset's names
+# its configs and the builder's VERSION, training's is a digest of the predictions it wrote.
+# A builder's VERSION ("1.3.0"), read from its module: $(call builder_version,<module file>).
+builder_version = $(or $(shell sed -n 's/^ *VERSION = tfds\.core\.Version("\([0-9.]*\)")$$/\1/p' \
+	$(1)),$(error $(1): no line VERSION = tfds.core.Version("X.Y.Z") to read the version from))
+# Replaces the stamp $@ by the digest of the predictions in the workdir $(1) only when that
+# differs, so that what depends on $@ is redone only when training changed them (make looks at
+# a target's time again after its recipe has run).
+stamp_predictions = sha256sum $(1)/predictions/*.npz > $@.new && \
+	if cmp -s $@.new $@; then rm $@.new; else mv $@.new $@; fi
+TC_VERSION    := $(call builder_version,data_pipelines/total_capture/total_capture_dataset_builder.py)
 SYNTH_STAMP   := $(SYNTH_DIR)/.complete
-DATASET_STAMP := $(TFDS_DIR)/.complete-$(subst $(comma),-,$(DATASET_CONFIGS))
-TRAIN_STAMP   := $(WORKDIR)/.complete
+DATASET_STAMP := $(TFDS_DIR)/.complete-$(subst $(comma),-,$(DATASET_CONFIGS))-$(TC_VERSION)
+TRAIN_STAMP   := $(WORKDIR)/.predictions.sha256
 EVAL_STAMP    := $(RESULTS)/metrics.json
 
 ifeq ($(DATA),$(SYNTH_DIR))
@@ -101,28 +111,33 @@ $(SYNTH_STAMP): $(RUN_STAMP) $(wildcard tcjax/synth/*.py) $(wildcard tcjax/forma
 	$(PY) -m tcjax.synth --out $(SYNTH_DIR) $(SYNTH_ARGS)
 	touch $@
 
+# The dataset is rebuilt when its capture changes (the synthetic one: its stamp) or the builder's
+# VERSION does, not when a source file does: a change to what the examples hold bumps VERSION
+# (and RELEASE_NOTES), and tfds keeps each version in a directory of its own; an edit that leaves
+# the examples as they were needs no rebuild, which takes minutes (the demo) to hours (a real
+# capture). A rebuild is swapped in only once finished (data_pipelines/total_capture/publish.py),
+# so one that fails or is killed leaves the old dataset. To rebuild at the same version, delete
+# the stamp (data/tfds/<capture>/.complete-*). Training refuses a workdir trained on examples
+# that a rebuild changed (its fingerprint, below).
 dataset: $(DATASET_STAMP)
 WORKERS ?= $(shell nproc)
-$(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP) tcjax/data/protocol.py tcjax/util/files.py tcjax/streams/pvh.py \
-		tcjax/streams/matting.py tcjax/geometry/cameras.py $(wildcard tcjax/formats/totalcapture/*.py) \
-		$(filter-out %_test.py,$(wildcard data_pipelines/total_capture/*.py))
+$(DATASET_STAMP): $(RUN_STAMP) $(DATA_DEP)
 	$(PY) -m data_pipelines.total_capture --manual_dir $(DATA) --data_dir $(TFDS_DIR) \
 		--config $(DATASET_CONFIGS) --workers $(WORKERS) --overwrite
 	$(if $(DATA_DEP),,echo $(abspath $(DATA)) > $(DATA_MEMO))
 	touch $@
 
-# A finished run whose inputs changed (the dataset, the config, the training code) is redone
-# from scratch: its checkpoints would otherwise read as done. An unfinished one resumes.
+# Training always runs tcjax.main, which knows what is left to do: it refuses a workdir made from
+# another dataset or config (its fingerprint.json, tcjax.training.workdir: delete the workdir or
+# choose another WORKDIR), resumes an unfinished run, and of a finished one reads the results
+# back and writes the same predictions again. A change to the training code alone retrains
+# nothing: delete the workdir to train afresh.
+.PHONY: FORCE
 train: $(TRAIN_STAMP)
-$(TRAIN_STAMP): $(DATASET_STAMP) $(firstword $(subst :, ,$(CONFIG))) experiments/__init__.py \
-		tcjax/main.py tcjax/training/pipeline.py tcjax/training/stages.py tcjax/training/trainer.py tcjax/data/input.py \
-		tcjax/training/checkpoint.py tcjax/geometry/metrics.py tcjax/streams/imu.py tcjax/geometry/kinematics.py tcjax/streams/pvh.py \
-		tcjax/streams/tricpm.py tcjax/streams/heatmaps.py tcjax/streams/triangulation.py tcjax/training/concurrent_runs.py \
-		$(wildcard tcjax/models/*.py)
-	if [ -e $@ ]; then rm -rf $(WORKDIR); fi
+$(TRAIN_STAMP): $(DATASET_STAMP) FORCE
 	$(PY) -m tcjax.main --config=$(CONFIG) --workdir=$(WORKDIR) \
 		--config.data.data_dir=$(TFDS_DIR) --jobs=$(JOBS) $(ARGS)
-	touch $@
+	$(call stamp_predictions,$(WORKDIR))
 
 # The same training on NPROC local JAX processes, one CPU device each, coordinator on localhost
 # (tcjax.launch; README, "Training on many JAX processes"): the same parameters and metrics as
@@ -137,13 +152,25 @@ sweep: $(DATASET_STAMP)
 		--config.data.data_dir=$(TFDS_DIR) $(ARGS)
 
 # The evaluation is printed once, by `eval`, whether it was just computed or is up to date.
+# Then it is stamped (results/<experiment>/run.json: commit, machine, date, wall times;
+# tcjax.evaluation.results_doc), for `make results-doc`. RUN_STARTED_AT (seconds since the epoch,
+# set by `make demo` and `make benchmark` at their start) adds the total wall time of RUN_TARGET.
+RUN_STARTED_AT ?=
+RUN_TARGET     ?=
+RUN_WALL_ARGS   = $(if $(RUN_STARTED_AT),--wall_s=$$(( $$(date +%s) - $(RUN_STARTED_AT) )) \
+	--wall_of="make $(RUN_TARGET) from its start to this stamp$(comma) whatever it had to \
+	install or build included")
 eval: $(EVAL_STAMP)
 	@cat $(RESULTS)/evaluation.md
-$(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py tcjax/evaluation/scoring.py tcjax/evaluation/tables.py \
-		tcjax/evaluation/figures.py
-	$(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) --capture=$(DATA) \
-		--config=$(CONFIG) --data_dir=$(TFDS_DIR) $(if $(EVAL_SPLIT),--split=$(EVAL_SPLIT)) \
-		> /dev/null
+# Redone when training changed the predictions or the evaluation's own code changed
+# (tcjax/evaluate.py, tcjax/evaluation/); the code it calls below that (the metrics in
+# tcjax/geometry/) is not followed: delete $(RESULTS)/metrics.json to redo it.
+$(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py $(wildcard tcjax/evaluation/*.py)
+	started=$$(date +%s) && $(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) \
+		--capture=$(DATA) --config=$(CONFIG) --data_dir=$(TFDS_DIR) \
+		$(if $(EVAL_SPLIT),--split=$(EVAL_SPLIT)) > /dev/null && \
+	$(PY) -m tcjax.evaluation.results_doc stamp --workdir=$(WORKDIR) --results=$(RESULTS) \
+		--evaluation_started=$$started $(RUN_WALL_ARGS)
 
 # The 3-D viewer (tcjax.view, the optional extra .[view]): a Rerun recording of one test
 # sequence of the capture (cameras, videos, mattes, PVH, Vicon skeleton, IMU bone frames) with
@@ -163,8 +190,9 @@ view: $(VIEW_STAMP) $(TRAIN_STAMP)
 # paper's three stages and Tri-CPM's CPM, LSTM and fusion), whatever DATA and CONFIG say; its
 # capture's pvh and crops configs; the runs two at a time on a 2-core machine (JOBS).
 demo:
-	@$(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py:tricpm \
-		DATASET_CONFIGS=pvh$(comma)crops JOBS=$(DEMO_JOBS)
+	@started=$$(date +%s); $(MAKE) --no-print-directory eval DATA=$(SYNTH_DIR) \
+		CONFIG=experiments/demo.py:tricpm DATASET_CONFIGS=pvh$(comma)crops JOBS=$(DEMO_JOBS) \
+		RUN_STARTED_AT=$$started RUN_TARGET=demo
 
 # Seen and unseen cameras (experiments/cameras.py) on the demo's capture: trained on cameras
 # 1, 3, 5, 7; one table on those, one on cameras 2, 4, 6, 8 (results/cameras/*_cameras/).
@@ -180,8 +208,21 @@ cameras:
 BENCHMARK_DIR       ?= data/synth_benchmark
 BENCHMARK_SYNTH_ARGS ?= --subjects 5 --frames 150 --width 240 --height 136 --seed 0
 benchmark:
-	@$(MAKE) --no-print-directory eval SYNTH_DIR=$(BENCHMARK_DIR) DATA=$(BENCHMARK_DIR) \
-		SYNTH_ARGS="$(BENCHMARK_SYNTH_ARGS)" CONFIG=experiments/benchmark.py
+	@started=$$(date +%s); $(MAKE) --no-print-directory eval SYNTH_DIR=$(BENCHMARK_DIR) \
+		DATA=$(BENCHMARK_DIR) SYNTH_ARGS="$(BENCHMARK_SYNTH_ARGS)" CONFIG=experiments/benchmark.py \
+		RUN_STARTED_AT=$$started RUN_TARGET=benchmark
+
+# docs/results.md and the README's demo table, written from the stamped runs, never typed
+# (tcjax.evaluation.results_doc): every results/**/ with metrics.json and the run.json that
+# `make eval` writes is copied into docs/results/<experiment>.json (commit them: git keeps the
+# earlier runs), and results/bench.json (`make bench`) once stamped; then both are rendered.
+.PHONY: results-doc
+BENCH_RESULTS := results/bench.json
+results-doc: $(RUN_STAMP) $(if $(wildcard $(BENCH_RESULTS)),$(BENCH_RESULTS:.json=.run.json))
+	$(PY) -m tcjax.evaluation.results_doc record --all
+	$(PY) -m tcjax.evaluation.results_doc render
+$(BENCH_RESULTS:.json=.run.json): $(BENCH_RESULTS)
+	$(PY) -m tcjax.evaluation.results_doc stamp --bench=$<
 
 # --- Human3.6M (docs/human36m.md) ---------------------------------------------------------------
 # H36M_DATA is a Human3.6M release root (`make dataset-h36m H36M_DATA=/path/to/h36m`, with the
@@ -194,7 +235,8 @@ H36M_TFDS_DIR   ?= data/tfds/$(notdir $(abspath $(H36M_DATA)))
 H36M_CONFIGS    ?= pvh
 H36M_STAMP      := $(VENV)/.installed-h36m
 H36M_SYNTH_STAMP   := $(H36M_SYNTH_DIR)/.complete
-H36M_DATASET_STAMP := $(H36M_TFDS_DIR)/.complete-h36m-$(subst $(comma),-,$(H36M_CONFIGS))
+H36M_VERSION       := $(call builder_version,data_pipelines/human36m/human36m_dataset_builder.py)
+H36M_DATASET_STAMP := $(H36M_TFDS_DIR)/.complete-h36m-$(subst $(comma),-,$(H36M_CONFIGS))-$(H36M_VERSION)
 ifeq ($(H36M_DATA),$(H36M_SYNTH_DIR))
 H36M_DATA_DEP := $(H36M_SYNTH_STAMP)
 endif
@@ -209,10 +251,9 @@ $(H36M_SYNTH_STAMP): $(H36M_STAMP) tcjax/synth/human36m.py $(wildcard tcjax/form
 	$(PY) -m tcjax.synth.human36m --out $(H36M_SYNTH_DIR) --workers $(WORKERS) $(H36M_SYNTH_ARGS)
 	touch $@
 
+# Rebuilt as `make dataset` is: when the release or the builder's VERSION changes.
 dataset-h36m: $(H36M_DATASET_STAMP)
-$(H36M_DATASET_STAMP): $(H36M_STAMP) $(H36M_DATA_DEP) tcjax/data/protocol_h36m.py tcjax/streams/pvh.py \
-		tcjax/streams/crops.py $(wildcard tcjax/formats/human36m/*.py) \
-		$(filter-out %_test.py,$(wildcard data_pipelines/human36m/*.py))
+$(H36M_DATASET_STAMP): $(H36M_STAMP) $(H36M_DATA_DEP)
 	$(PY) -m data_pipelines.human36m --manual_dir $(H36M_DATA) --data_dir $(H36M_TFDS_DIR) \
 		--config $(H36M_CONFIGS) --overwrite
 	touch $@
@@ -224,18 +265,15 @@ $(H36M_DATASET_STAMP): $(H36M_STAMP) $(H36M_DATA_DEP) tcjax/data/protocol_h36m.p
 H36M_CONFIG   ?= experiments/h36m.py:demo
 H36M_WORKDIR  ?= work/h36m_demo
 H36M_RESULTS  ?= results/h36m_demo
-H36M_TRAIN_STAMP := $(H36M_WORKDIR)/.complete
+H36M_TRAIN_STAMP := $(H36M_WORKDIR)/.predictions.sha256
 .PHONY: demo-h36m
 demo-h36m: $(H36M_RESULTS)/metrics.json
 	@cat $(H36M_RESULTS)/evaluation.md
-$(H36M_TRAIN_STAMP): $(H36M_DATASET_STAMP) experiments/h36m.py experiments/__init__.py \
-		tcjax/main.py tcjax/training/pipeline.py tcjax/training/stages.py tcjax/training/trainer.py tcjax/data/input.py \
-		tcjax/training/checkpoint.py tcjax/streams/pvh.py $(wildcard tcjax/models/*.py)
-	if [ -e $@ ]; then rm -rf $(H36M_WORKDIR); fi
+# Trained, stamped and evaluated as `make train` and `make eval` are.
+$(H36M_TRAIN_STAMP): $(H36M_DATASET_STAMP) FORCE
 	$(PY) -m tcjax.main --config=$(H36M_CONFIG) --workdir=$(H36M_WORKDIR) \
 		--config.data.data_dir=$(H36M_TFDS_DIR) $(ARGS)
-	touch $@
-$(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) tcjax/evaluate.py tcjax/evaluation/table2.py \
-		tcjax/evaluation/tables.py tcjax/evaluation/scoring.py tcjax/evaluation/figures.py
+	$(call stamp_predictions,$(H36M_WORKDIR))
+$(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) tcjax/evaluate.py $(wildcard tcjax/evaluation/*.py)
 	$(PY) -m tcjax.evaluate --workdir=$(H36M_WORKDIR) --out=$(H36M_RESULTS) \
 		--config=$(H36M_CONFIG) --data_dir=$(H36M_TFDS_DIR) > /dev/null
