@@ -96,7 +96,8 @@ builder_version = $(or $(shell sed -n 's/^ *VERSION = tfds\.core\.Version("\([0-
 # a target's time again after its recipe has run).
 stamp_predictions = sha256sum $(1)/predictions/*.npz > $@.new && \
 	if cmp -s $@.new $@; then rm $@.new; else mv $@.new $@; fi
-TC_VERSION    := $(call builder_version,data_pipelines/total_capture/total_capture_dataset_builder.py)
+TC_BUILDER    := data_pipelines/total_capture/total_capture_dataset_builder.py
+TC_VERSION    := $(call builder_version,$(TC_BUILDER))
 SYNTH_STAMP   := $(SYNTH_DIR)/.complete
 DATASET_STAMP := $(TFDS_DIR)/.complete-$(subst $(comma),-,$(DATASET_CONFIGS))-$(TC_VERSION)
 TRAIN_STAMP   := $(WORKDIR)/.predictions.sha256
@@ -163,9 +164,10 @@ RUN_WALL_ARGS   = $(if $(RUN_STARTED_AT),--wall_s=$$(( $$(date +%s) - $(RUN_STAR
 eval: $(EVAL_STAMP)
 	@cat $(RESULTS)/evaluation.md
 # Redone when training changed the predictions or the evaluation's own code changed
-# (tcjax/evaluate.py, tcjax/evaluation/); the code it calls below that (the metrics in
-# tcjax/geometry/) is not followed: delete $(RESULTS)/metrics.json to redo it.
-$(EVAL_STAMP): $(TRAIN_STAMP) tcjax/evaluate.py $(wildcard tcjax/evaluation/*.py)
+# (EVAL_CODE); the code it calls below that (the metrics in tcjax/geometry/) is not followed:
+# delete $(RESULTS)/metrics.json to redo it.
+EVAL_CODE := tcjax/evaluate.py $(wildcard tcjax/evaluation/*.py)
+$(EVAL_STAMP): $(TRAIN_STAMP) $(EVAL_CODE)
 	started=$$(date +%s) && $(PY) -m tcjax.evaluate --workdir=$(WORKDIR) --out=$(RESULTS) \
 		--capture=$(DATA) --config=$(CONFIG) --data_dir=$(TFDS_DIR) \
 		$(if $(EVAL_SPLIT),--split=$(EVAL_SPLIT)) > /dev/null && \
@@ -236,7 +238,8 @@ H36M_CONFIGS    ?= pvh
 H36M_STAMP      := $(VENV)/.installed-h36m
 H36M_SYNTH_STAMP   := $(H36M_SYNTH_DIR)/.complete
 H36M_VERSION       := $(call builder_version,data_pipelines/human36m/human36m_dataset_builder.py)
-H36M_DATASET_STAMP := $(H36M_TFDS_DIR)/.complete-h36m-$(subst $(comma),-,$(H36M_CONFIGS))-$(H36M_VERSION)
+H36M_DATASET_STAMP := $(H36M_TFDS_DIR)/.complete-h36m-$(subst $(comma),-,$(H36M_CONFIGS))
+H36M_DATASET_STAMP := $(H36M_DATASET_STAMP)-$(H36M_VERSION)
 ifeq ($(H36M_DATA),$(H36M_SYNTH_DIR))
 H36M_DATA_DEP := $(H36M_SYNTH_STAMP)
 endif
@@ -274,6 +277,6 @@ $(H36M_TRAIN_STAMP): $(H36M_DATASET_STAMP) FORCE
 	$(PY) -m tcjax.main --config=$(H36M_CONFIG) --workdir=$(H36M_WORKDIR) \
 		--config.data.data_dir=$(H36M_TFDS_DIR) $(ARGS)
 	$(call stamp_predictions,$(H36M_WORKDIR))
-$(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) tcjax/evaluate.py $(wildcard tcjax/evaluation/*.py)
+$(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) $(EVAL_CODE)
 	$(PY) -m tcjax.evaluate --workdir=$(H36M_WORKDIR) --out=$(H36M_RESULTS) \
 		--config=$(H36M_CONFIG) --data_dir=$(H36M_TFDS_DIR) > /dev/null
