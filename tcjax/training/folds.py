@@ -9,8 +9,8 @@ Validation (``data.val_rule``):
   takes   the takes named in ``data.val_takes`` are held out whole; a name is a take
           (``"s2/freestyle2"``) or a sequence (``"acting2"``: that sequence of every training
           subject). Checkpoint selection sees these takes and nothing else.
-  tail    the last ``data.val_fraction`` of every training take (the old protocol: validation
-          frames sit next to training frames; kept for the ablation).
+  tail    the last ``data.val_fraction`` of every training take, for the ablation: its
+          validation frames sit next to frames it trains on, so they flatter the checkpoint.
 
 Cross-fitting (``data.folds`` = K): the training takes that do not validate are dealt, in order
 of (subject, sequence), to folds 0, 1, …, K−1, 0, 1, … so that every fold mixes subjects and
