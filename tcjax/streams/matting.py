@@ -46,8 +46,8 @@ class ColourDistanceParams:
         (distance ≈ 0.2–0.6 on mp4 frames): without a floor they all get mattes of a few
         per cent, which a PVH cannot tell from a faint performer and must sample everywhere.
         Measured on the synthetic capture at 240×136: non-zero matte pixels 99 % (no floor),
-        10 % (0.5), 4.7 % (0.7) for a figure covering 1.5 %; the PVH's time 270, 74, 37 ms
-        per frame set.
+        10 % (0.5), 4.7 % (0.7) for a figure covering 1.5 %; the PVH's time falls with them, as
+        it samples voxel by voxel only where the mattes are not exactly 0 or 1.
       dark_floor: grey levels added to every channel before ratios: chromaticity of near-black
         pixels is noise, and the floor pulls it towards grey.
       chroma_erode_radius: radius (pixels, 0: none) of a grey-level erosion of the chroma distance.
