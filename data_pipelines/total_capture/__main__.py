@@ -20,8 +20,8 @@ reads without TensorFlow.
 Configs built by one command share the performer centres they find (``sequence.SharedCentres``,
 in a directory under ``--data_dir`` that lives as long as the command): configs that read the
 mattes anyway build first, and ``crops`` after them reads no mattes (the demo's ``pvh,crops``:
-the crops config in a third of its time alone). Not on Beam, whose workers need not share a
-filesystem.
+the crops config then skips the matting and the centre search it would do alone). Not on Beam,
+whose workers need not share a filesystem.
 
 ``--overwrite`` rebuilds a finished version beside it and swaps the new one in only once it is
 finished, so a rebuild that fails or is killed keeps the old dataset. Bad input (every file is
