@@ -141,8 +141,8 @@ $(TRAIN_STAMP): $(DATASET_STAMP) FORCE
 	$(call stamp_predictions,$(WORKDIR))
 
 # The same training on NPROC local JAX processes, one CPU device each, coordinator on localhost
-# (tcjax.launch; README, "Training on many JAX processes"): the same parameters and metrics as
-# one process with NPROC devices. No stamp: rerunning resumes, as `make train` does.
+# (tcjax.launch; docs/scale.md, "Training on many JAX processes"): the same parameters and
+# metrics as one process with NPROC devices. No stamp: rerunning resumes, as `make train` does.
 NPROC ?= 2
 train-multiprocess: $(DATASET_STAMP)
 	$(PY) -m tcjax.launch --nproc=$(NPROC) -- --config=$(CONFIG) --workdir=$(WORKDIR) \

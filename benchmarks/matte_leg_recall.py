@@ -16,7 +16,7 @@ the take of each frame), decodes every ``--every``-th frame of each test take fr
 capture's videos and mattes it against the camera's clean plate (the take's own where it has
 one, as the builder reads them: ``tcjax.formats.totalcapture``). A PVH multiplies the C views,
 so a joint inside the mattes in a fraction p of the views survives in about p**C of the frames:
-at p = 0.65 and 8 cameras, 3 %. On the demo's capture (README, "What the demo shows"):
+at p = 0.65 and 8 cameras, 3 %. On the demo's capture (docs/protocol.md, "The mattes' specks"):
 subject 5's legs at 0.65 with the opening of 1 pixel, 0.92 with the size filter (the default
 ``min_blob_fraction``), and false foreground 4.3 ‰ against 3.3 ‰.
 """

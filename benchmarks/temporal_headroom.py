@@ -11,8 +11,8 @@ motion; it cannot remove what neighbouring frames share (a bias of the body's sh
 flipped for a whole take). So when no L > 1 lowers the error, the stream's error is nearly all
 of the second kind, and a temporal model with a short look-back (the paper's 5 frames) has
 little to remove; an LSTM can do more than a mean (it sees the motion), but not undo an error
-that its window shows the same in every frame. Measured on the demo (README, "What the demo
-shows").
+that its window shows the same in every frame. Measured on the demo (docs/ablations.md,
+"Why the temporal LSTMs do not help on the demo").
 """
 
 from __future__ import annotations

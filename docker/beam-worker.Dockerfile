@@ -1,4 +1,5 @@
-# The worker image of the total_capture build on Apache Beam (README, "Running at scale"): Beam's
+# The worker image of the total_capture build on Apache Beam (docs/scale.md, "Building the dataset
+# on Apache Beam"): Beam's
 # Python 3.11 SDK image at the pinned Beam version, with tcjax and its runtime dependencies at the
 # versions of constraints.txt. Build it from the repository root:
 #

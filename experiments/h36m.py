@@ -11,7 +11,7 @@ per action on 17 joints (``tcjax.evaluation.table2``)::
     python -m tcjax.evaluate --workdir=work/h36m --out=results/h36m
 
 ``make demo-h36m`` runs the same on a synthetic capture in the release's layout with ``arg``
-``demo`` (narrow layers and short runs for 2 CPU cores; README, "Human3.6M").
+``demo`` (narrow layers and short runs for 2 CPU cores; README, "The real data").
 
 The architecture and optimisers are the paper's as in experiments/paper.py (Table 1's ConvNet
 with the base config's Adam and He init, and a shift of up to 15 cm per axis; two LSTM layers

@@ -8,7 +8,8 @@ coordinator (``localhost`` and a free port, or ``--port``), the number of proces
 number. Output is theirs (process 0 logs; the others only warn). When one process fails, the
 others are given ``--grace_s`` seconds to stop by themselves (the coordination service stops
 them once it misses the dead one's heartbeats) and are then killed; the exit code is the
-first failure's. On a cluster the launcher is the scheduler's (README, "Running at scale").
+first failure's. On a cluster the launcher is the scheduler's (docs/scale.md, "Training on many JAX
+processes").
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ The config is locked: an override of a key that does not exist, or of the wrong 
 before anything runs. Rerunning the same command resumes where it stopped. ``--jobs=N`` trains
 up to N runs whose inputs are ready at once on a CPU machine (tcjax.training.concurrent_runs).
 
-Many JAX processes (tcjax.training.distributed; the README's "Training on many JAX processes"):
+Many JAX processes (tcjax.training.distributed; docs/scale.md, "Training on many JAX processes"):
 every process runs this same command, told its place by ``--coordinator_address``,
 ``--num_processes`` and ``--process_id``, by ``JAX_COORDINATOR_ADDRESS``, or by ``srun``
 (SLURM); ``--distributed=on`` lets JAX detect them (Cloud TPU). ``python -m tcjax.launch

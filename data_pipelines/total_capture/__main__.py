@@ -11,7 +11,8 @@ camera of the capture), ``pvh_cams1357`` / ``pvh_cams2468`` (camera subsets), ``
 ``--beam_pipeline_options`` builds the sequences on Apache Beam (the beam extra) instead of the
 process pool, as ``tfds build``'s flag of the same name: comma-separated Beam flags without their
 ``--`` (``runner=DirectRunner,direct_num_workers=2,direct_running_mode=multi_processing``, or a
-Dataflow, Spark or Flink runner's; README, "Running at scale"); ``--workers`` is then unused.
+Dataflow, Spark or Flink runner's; docs/scale.md, "Building the dataset on Apache Beam");
+``--workers`` is then unused.
 ``tfds build data_pipelines/total_capture --file_format array_record`` works too with the beam
 extra installed (tensorflow-datasets 4.9.10's CLI imports apache_beam and mlcroissant at start-up,
 and writes tfrecord unless told). array_record (the default here) is what ``tfds.data_source``

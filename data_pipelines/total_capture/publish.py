@@ -52,7 +52,7 @@ def require_local(path: str | os.PathLike, argument: str) -> None:
             f"{argument}: {text} is a URL; this builder needs a POSIX path there (its build lock "
             "and swap into place, the workers' video reads). Mount the bucket (Cloud Storage "
             "FUSE, an NFS share) at the same path on the launcher and every worker and give "
-            "that path; see the README, 'Building the dataset on Apache Beam'"
+            "that path; see docs/scale.md, 'Building the dataset on Apache Beam'"
         )
 
 
