@@ -14,7 +14,7 @@ The volumes are sampled as §3.1 says, 1 cm voxels from full-resolution mattes (
 not the ``pvh`` config's shortcut (2 cm voxels from mattes 240 pixels wide, for the synthetic
 captures): on 1920×1080 synthetic frames the shortcut leaves 4.5 % of the ground-truth joints
 outside the occupied voxels, the paper's sampling none, at a higher build cost (``python -m
-benchmarks.pvh_sampling`` measures both; README, "The paper's PVH sampling").
+benchmarks.pvh_sampling`` measures both; docs/rigs.md, "The paper's PVH sampling").
 
 From the paper: the ConvNet of Table 1 with 50 % dropout after both max-pools and rotation
 augmentation about the vertical axis; two LSTM layers of 1024 cells, look-back 5, RMSprop at 1e-3;
