@@ -179,14 +179,23 @@ $(EVAL_STAMP): $(TRAIN_STAMP) $(EVAL_CODE)
 # the trained run's estimates and errors, in $(RESULTS)/view.rrd; `rerun $(RESULTS)/view.rrd`
 # opens it. The sequence is the one tcjax.evaluate's pictures follow unless VIEW_SEQUENCE says
 # (e.g. s1/walking2); VIEW_ARGS adds flags (--frames=0:120, --convention_error=…,
-# --screenshot=view.png).
+# --screenshot=view.png). Without CONFIG it records the demo's run, with the variables `make demo`
+# trains it with (VIEW_DEMO_ARGS: keep them the demo's), so that after `make demo` nothing is
+# rebuilt or retrained; with CONFIG, the run `make train` with the same variables trains.
 VIEW_STAMP := $(VENV)/.installed-view
 $(VIEW_STAMP): $(RUN_STAMP)
 	$(PY) -m pip install -q -c constraints.txt -e '.[view]'
 	touch $@
+VIEW_DEMO_ARGS = DATA=$(SYNTH_DIR) CONFIG=experiments/demo.py:tricpm \
+	DATASET_CONFIGS=pvh$(comma)crops JOBS=$(DEMO_JOBS)
+ifeq ($(origin CONFIG),file)
+view:
+	@$(MAKE) --no-print-directory view $(VIEW_DEMO_ARGS)
+else
 view: $(VIEW_STAMP) $(TRAIN_STAMP)
 	$(PY) -m tcjax.view --capture=$(DATA) --workdir=$(WORKDIR) --out=$(RESULTS)/view.rrd \
 		$(if $(VIEW_SEQUENCE),--sequence=$(VIEW_SEQUENCE)) $(VIEW_ARGS)
+endif
 
 # Always the synthetic capture and the demo config with Tri-CPM (experiments/demo.py:tricpm: the
 # paper's three stages and Tri-CPM's CPM, LSTM and fusion), whatever DATA and CONFIG say; its
