@@ -287,5 +287,7 @@ $(H36M_TRAIN_STAMP): $(H36M_DATASET_STAMP) FORCE
 		--config.data.data_dir=$(H36M_TFDS_DIR) $(ARGS)
 	$(call stamp_predictions,$(H36M_WORKDIR))
 $(H36M_RESULTS)/metrics.json: $(H36M_TRAIN_STAMP) $(EVAL_CODE)
-	$(PY) -m tcjax.evaluate --workdir=$(H36M_WORKDIR) --out=$(H36M_RESULTS) \
-		--config=$(H36M_CONFIG) --data_dir=$(H36M_TFDS_DIR) > /dev/null
+	started=$$(date +%s) && $(PY) -m tcjax.evaluate --workdir=$(H36M_WORKDIR) \
+		--out=$(H36M_RESULTS) --config=$(H36M_CONFIG) --data_dir=$(H36M_TFDS_DIR) > /dev/null && \
+	$(PY) -m tcjax.evaluation.results_doc stamp --workdir=$(H36M_WORKDIR) \
+		--results=$(H36M_RESULTS) --evaluation_started=$$started $(RUN_WALL_ARGS)
