@@ -46,6 +46,11 @@ def train_config(**overrides) -> ml_collections.ConfigDict:
         # On CPU, compile the initialiser without XLA's optimisations: it runs once, so its
         # compile time is what it costs (tcjax.training.trainer.init_compiler_options).
         fast_init_compile=True,
+        # Validate and checkpoint the initial state as step 0 (tcjax.training.trainer.fit): on
+        # for the residual stages, whose step 0 is their input passed through, so the trained
+        # layer is kept only where validation says it beats that input. Ours: the paper ships
+        # the trained layers.
+        validate_at_start=False,
     ))
     cfg.update(overrides)
     return cfg
@@ -111,11 +116,11 @@ def base_config() -> ml_collections.ConfigDict:
     config.lstm = ml_collections.ConfigDict(dict(
         look_back=5,
         model=dict(hidden_size=1024, num_layers=2, residual=True),
-        train=train_config(learning_rate=1e-3),
+        train=train_config(learning_rate=1e-3, validate_at_start=True),
     ))
     config.fusion = ml_collections.ConfigDict(dict(
         model=dict(hidden_size=64, residual=True),
-        train=train_config(learning_rate=1e-4),
+        train=train_config(learning_rate=1e-4, validate_at_start=True),
     ))
     # Tri-CPM (§4.1; selected by config.stages' "tricpm"): Wei et al.'s CPM at their size
     # (tcjax.models.cpm.PAPER_SIZE, 368-px crops of the builder's crops config), its beliefs'

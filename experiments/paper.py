@@ -23,11 +23,12 @@ learning rate (Adam at 1e-4), its He-normal initialisation, a random scale of ±
 floor and a horizontal shift of up to 5 cm with the turn (docs/protocol.md),
 batch sizes, step counts, and the protocol (base_config, tcjax.training.folds): whole validation
 takes of the training subjects (s1/acting2, s2/freestyle2, s3/walking3), used only to pick the best
-checkpoint; two-fold cross-fitting by take, so the LSTMs and the fusion layer train on
-out-of-fold estimates (fold runs train half the steps); the IMU skeleton placed on the
-ConvNet's estimate (docs/protocol.md). The convolutions are XLA's (cuDNN on the GPU). ``arg``
-``runlocal`` shrinks the layers and runs every stage for two steps, for tests and smoke checks:
-``--config=experiments/paper.py:runlocal``.
+checkpoint; residual LSTMs and fusion layer, whose step 0 (their input passed through) is one of
+the checkpoints validation picks from (``train.validate_at_start``); two-fold cross-fitting by
+take, so the LSTMs and the fusion layer train on out-of-fold estimates (fold runs train half the
+steps); the IMU skeleton placed on the ConvNet's estimate (docs/protocol.md). The convolutions
+are XLA's (cuDNN on the GPU). ``arg`` ``runlocal`` shrinks the layers and runs every stage for two
+steps, for tests and smoke checks: ``--config=experiments/paper.py:runlocal``.
 """
 
 from __future__ import annotations

@@ -82,8 +82,9 @@ def _shown_points(event_files: list[list]) -> dict[str, dict[int, float]]:
 
 
 def test_tensorboard_shows_what_metrics_jsonl_holds_across_a_resume(tmp_path, monkeypatch):
-    # The first run logs steps 1-3 (a checkpoint at 2) and is killed at step 4, before its
-    # validation; the rerun resumes from step 2 and redoes step 3.
+    # The first run validates its initial state (step 0: the fusion layer's validate_at_start),
+    # logs steps 1-3 (a checkpoint at 2) and is killed at step 4, before its validation; the
+    # rerun resumes from step 2 and redoes step 3.
     check_finite = trainer._check_finite
 
     def killed_at_step_4(name, step, *args):
@@ -103,7 +104,7 @@ def test_tensorboard_shows_what_metrics_jsonl_holds_across_a_resume(tmp_path, mo
     assert set(logged) == TAGS
     for tag in TAGS - {"val_mpjpe_mm"}:
         assert sorted(logged[tag]) == [1, 2, 3, 4], tag
-    assert sorted(logged["val_mpjpe_mm"]) == [2, 4]
+    assert sorted(logged["val_mpjpe_mm"]) == [0, 2, 4]
     assert all(lr == pytest.approx(1e-4) for lr in logged["learning_rate"].values())
 
     event_files = _events(run)

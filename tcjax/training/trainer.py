@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import logging
 import math
 import time
@@ -48,7 +49,7 @@ from tcjax.data import input as tcinput
 from tcjax.geometry import metrics
 from tcjax.training import distributed
 from tcjax.training.checkpoint import LayoutMismatchError, StageCheckpoints
-from tcjax.training.metric_writer import MetricWriter
+from tcjax.training.metric_writer import JSONL_NAME, MetricWriter
 from tcjax.util import files, progress
 
 Batch = Mapping[str, jax.Array]
@@ -322,11 +323,15 @@ def fit(
     """Trains ``task`` to ``cfg.num_steps``, resuming from ``directory`` when it holds a checkpoint.
 
     ``cfg`` holds ``batch_size``, ``num_steps``, ``eval_every_steps``, ``log_every_steps``,
-    ``eval_batch_size`` and ``fast_init_compile`` (see :func:`init_compiler_options`); ``keys``
-    are the (init, data, loop) keys. Validation MPJPE is measured every ``eval_every_steps`` and
-    at the end, and each measurement saves a checkpoint.
-    Returns ``{"best_step", "val_mpjpe_mm"}`` of the best checkpoint; a finished run returns
-    at once.
+    ``eval_batch_size``, ``fast_init_compile`` (see :func:`init_compiler_options`) and,
+    optionally, ``validate_at_start``; ``keys`` are the (init, data, loop) keys. Validation
+    MPJPE is measured every ``eval_every_steps`` and at the end, and each measurement saves a
+    checkpoint. With ``validate_at_start`` the initial state is measured and saved too, as step
+    0: for a residual stage (an LSTM or a fusion layer whose read-out starts at zero) step 0 is
+    its input passed through, so the best checkpoint is the trained layer only where validation
+    says it beats that input.
+    Returns ``{"best_step", "val_mpjpe_mm"}`` of the best checkpoint, and ``val_mpjpe_mm_at_start``
+    (step 0's, None when it was not measured); a finished run returns at once.
     Raises FloatingPointError, naming the step, when the loss stops being finite.
     """
     if len(data.val) == 0:
@@ -349,7 +354,20 @@ def fit(
 
 
 def _result(checkpoints: StageCheckpoints) -> dict[str, float | int | None]:
-    return {"best_step": checkpoints.best_step(), "val_mpjpe_mm": checkpoints.best_metric()}
+    return {"best_step": checkpoints.best_step(), "val_mpjpe_mm": checkpoints.best_metric(),
+            "val_mpjpe_mm_at_start": _start_validation(checkpoints.directory.parent)}
+
+
+def _start_validation(run_dir: Path) -> float | None:
+    """The validation MPJPE the run logged at step 0 (``validate_at_start``), else None."""
+    path = run_dir / JSONL_NAME
+    if not path.exists():
+        return None
+    for line in path.read_text().splitlines():
+        entry = json.loads(line)
+        if entry.get("step") == 0 and "val_mpjpe_mm" in entry:
+            return float(entry["val_mpjpe_mm"])
+    return None
 
 
 def run_result(directory: Path) -> dict[str, float | int | None]:
@@ -405,6 +423,12 @@ def _train(task, data, cfg, directory, keys, mesh, checkpoints, latest) -> None:
 
     pending = None  # the previous step's metrics, read after the next step is dispatched
     with log, bar:  # closed (the event file flushed) on an error too
+        if latest is None and cfg.get("validate_at_start", False):
+            val = validate(state)
+            log.write(0, {"val_mpjpe_mm": val})
+            checkpoints.save(0, state, val)
+            if primary:
+                bar.write(f"{task.name} step 0: validation MPJPE {val:.1f} mm")
         while step < cfg.num_steps:
             host_batch = next(iterator)
             state, step_metrics = trainer.train_step(state, trainer.shard(host_batch), loop_key)
