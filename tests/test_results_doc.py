@@ -32,14 +32,17 @@ METRICS = {
 CLAIMS = {
     "on": "unseen subjects, 21 joints, MPJPE (mm), frames of extra_metrics.json",
     "frames": 360, "takes": 6, "confidence": 0.95, "resamples": 2000, "seed": 0,
+    "interval": "95 % t-interval over takes", "bootstrap_interval": "95 % percentile bootstrap",
     "claims": [
         {"claim": "PVH-TSP beats PVH", "stream": "pvh_tsp", "baseline": "pvh",
          "stream_mm": 101.83, "baseline_mm": 91.04, "margin_mm": -10.79, "holds": False,
          "interval_mm": [-26.81, 8.94], "verdict": "not resolved", "takes": 6,
+         "bootstrap_interval_mm": [-20.02, 1.5], "bootstrap_verdict": "not resolved",
          "resamples": 2000},
         {"claim": "Fused beats PVH-TSP", "stream": "fused", "baseline": "pvh_tsp",
          "stream_mm": 48.41, "baseline_mm": 101.83, "margin_mm": 53.42, "holds": True,
-         "interval_mm": [36.4, 69.2], "verdict": "holds", "takes": 6, "resamples": 2000},
+         "interval_mm": [36.4, 69.2], "verdict": "holds", "takes": 6, "resamples": 2000,
+         "bootstrap_interval_mm": [40.0, 66.0], "bootstrap_verdict": "holds"},
         {"claim": "Fused beats Average", "stream": "fused", "baseline": "average",
          "stream_mm": 48.41, "baseline_mm": None, "margin_mm": None, "holds": None,
          "interval_mm": None, "verdict": None, "takes": 6, "resamples": 2000},
@@ -124,10 +127,13 @@ def test_results_md_has_the_header_the_stamp_the_mean_and_the_claims():
     assert "wall time, evaluation: 18 s" in text
     assert "720 of 720 test frames scored (360 of seen subjects [1, 2, 3], 360 unseen)" in text
     assert "each frame weighing the same" in text  # tables.paper_table's mean
-    assert "| PVH-TSP beats PVH | 101.8 vs 91.0 | -10.8 [-26.8, 8.9] | not resolved |" in text
-    assert "| Fused beats PVH-TSP | 48.4 vs 101.8 | 53.4 [36.4, 69.2] | holds |" in text
-    assert "| Fused beats Average | 48.4 vs – | – | n/a |" in text
-    assert "2000 resamples of whole takes, seed 0" in text
+    assert ("| PVH-TSP beats PVH | 101.8 vs 91.0 | -10.8 | [-26.8, 8.9] | not resolved "
+            "| [-20.0, 1.5] | not resolved |") in text
+    assert ("| Fused beats PVH-TSP | 48.4 vs 101.8 | 53.4 | [36.4, 69.2] | holds "
+            "| [40.0, 66.0] | holds |") in text
+    assert "| Fused beats Average | 48.4 vs – | – | – | n/a | – | n/a |" in text
+    assert "Verdict interval: 95 % t-interval over takes." in text
+    assert "Beside it: 95 % percentile bootstrap, 2000 resamples, seed 0." in text
 
 
 def test_a_dirty_tree_and_a_missing_time_are_said():
@@ -216,7 +222,7 @@ def test_table2_records_show_its_headers_the_paper_and_its_mean():
     assert rows["PVH"] == [f"{v:.1f}" for v in values]
     assert "PVH-TSP (paper)" in rows
     assert "each action weighing the same" in text
-    assert "| 1.0 [none: 1 take] | not resolved |" in text
+    assert "| 1.0 | none: 1 take | not resolved |" in text
 
 
 def test_unknown_columns_are_refused_naming_the_record():

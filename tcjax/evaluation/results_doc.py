@@ -396,27 +396,39 @@ def _mm(v: float | None) -> str:
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.1f}"
 
 
+def _interval(c: Mapping[str, Any], key: str) -> str:
+    interval = c.get(key)
+    if c.get("margin_mm") is None:
+        return "–"
+    if interval is None:
+        return f"none: {c.get('takes')} take"
+    return f"[{_mm(interval[0])}, {_mm(interval[1])}]"
+
+
 def format_claims(claims: Mapping[str, Any]) -> str:
-    """The claims as a Markdown table: both MPJPEs, the difference (baseline − stream) with its
-    interval, the verdict (``n/a`` where a stream is missing)."""
+    """The claims as a Markdown table: both MPJPEs, the difference (baseline − stream) with the
+    verdict's interval and the verdict, and, where ``claims.json`` has it, the percentile
+    bootstrap's interval and verdict beside them (``n/a`` where a stream is missing)."""
     confidence = claims.get("confidence", 0.95)
+    method = claims.get("interval", f"{confidence * 100:g} % percentile bootstrap of whole takes")
     head = (f"On {claims.get('on', '?')}: {claims.get('frames', '?')} frames in "
-            f"{claims.get('takes', '?')} takes; intervals: {confidence * 100:g} % percentile "
-            f"bootstrap over {claims.get('resamples', '?')} resamples of whole takes, seed "
-            f"{claims.get('seed', '?')}. The difference is baseline − stream; a claim holds or "
-            "fails only when its interval excludes 0.\n")
-    lines = ["| claim | stream vs baseline (mm) | difference [interval] | verdict |",
-             "| --- | --- | --- | --- |"]
+            f"{claims.get('takes', '?')} takes. Verdict interval: {method}.")
+    bootstrap = any("bootstrap_interval_mm" in c for c in claims["claims"])
+    if bootstrap:
+        head += (f" Beside it: {claims.get('bootstrap_interval', 'the percentile bootstrap')}, "
+                 f"{claims.get('resamples', '?')} resamples, seed {claims.get('seed', '?')}.")
+    head += " The difference is baseline − stream; a claim holds or fails only when its "
+    head += "interval excludes 0.\n"
+    cols = ["claim", "stream vs baseline (mm)", "difference", "interval", "verdict"]
+    if bootstrap:
+        cols += ["bootstrap interval", "bootstrap verdict"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + " --- |" * len(cols)]
     for c in claims["claims"]:
-        interval = c.get("interval_mm")
-        if c.get("margin_mm") is None:
-            diff = "–"
-        elif interval is None:
-            diff = f"{_mm(c['margin_mm'])} [none: {c.get('takes')} take]"
-        else:
-            diff = f"{_mm(c['margin_mm'])} [{_mm(interval[0])}, {_mm(interval[1])}]"
-        lines.append(f"| {c['claim']} | {_mm(c.get('stream_mm'))} vs "
-                     f"{_mm(c.get('baseline_mm'))} | {diff} | {c.get('verdict') or 'n/a'} |")
+        cells = [c["claim"], f"{_mm(c.get('stream_mm'))} vs {_mm(c.get('baseline_mm'))}",
+                 _mm(c.get("margin_mm")), _interval(c, "interval_mm"), c.get("verdict") or "n/a"]
+        if bootstrap:
+            cells += [_interval(c, "bootstrap_interval_mm"), c.get("bootstrap_verdict") or "n/a"]
+        lines.append("| " + " | ".join(cells) + " |")
     return head + "\n" + "\n".join(lines) + "\n"
 
 

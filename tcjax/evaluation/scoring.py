@@ -13,16 +13,22 @@ the protocol's (``tcjax.data.protocol.SEEN_SUBJECTS``); the others are unseen. O
 ``tcjax.geometry.metrics`` and ``tcjax.evaluation.tables``) reads the ground truth.
 
 The claims (``CLAIMS``, ``claims.json``) are judged on the unseen subjects' scored frames, 21
-joints. Each has its difference ``margin_mm`` = baseline MPJPE − stream MPJPE (mm) and a 95 %
-percentile bootstrap interval of it that resamples whole test takes, a take being one
-(subject, sequence): ``T`` takes are drawn with replacement (``BOOTSTRAP_RESAMPLES`` times, seed
-``BOOTSTRAP_SEED`` by default), all frames of each drawn take pooled, and both streams' MPJPE and
-their difference recomputed on the pool. Frames of a take are correlated (one performer, one
-motion), so resampling frames would claim a precision the test set does not have. The verdict is
-``holds`` when the interval lies above 0, ``fails`` below, ``not resolved`` when it contains 0 —
-and with a single take, where there is no take-to-take spread to resample and no interval.
-``holds`` (bool) stays in ``claims.json`` as the point estimate alone (the stream's MPJPE is
-lower); read ``verdict``.
+joints. Each has its difference ``margin_mm`` = baseline MPJPE − stream MPJPE (mm) over the
+pooled frames, and a 95 % interval of it over whole test takes, a take being one (subject,
+sequence): frames of a take are correlated (one performer, one motion), so a take, not a frame,
+is the unit of evidence. The verdict's interval (``interval_mm``) is a t-interval over takes:
+the frame-weighted margin ± Student's t quantile with T − 1 degrees of freedom times its
+cluster-robust standard error (CR1: each take's mean margin, weighted by its share of the
+frames; with equal takes, the textbook t-interval of the take means). With the 6 test takes of
+the paper's protocol a percentile bootstrap of whole takes covers far less than its nominal
+95 % (it cannot see the tails of a distribution it knows from 6 values), where the t-interval
+keeps its coverage for take margins that are roughly normal; ``tests/test_claims.py`` simulates
+both. The percentile bootstrap (``BOOTSTRAP_RESAMPLES`` resamples of T takes drawn with
+replacement, seed ``BOOTSTRAP_SEED``, both streams' MPJPE recomputed on the pooled frames) stays
+as a second column, ``bootstrap_interval_mm``. The verdict is ``holds`` when the interval lies
+above 0, ``fails`` below, ``not resolved`` when it contains 0 — and with a single take, where
+there is no take-to-take spread and no interval. ``holds`` (bool) stays in ``claims.json`` as
+the point estimate alone (the stream's MPJPE is lower); read ``verdict``.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from jax.scipy.special import betainc
 
 from tcjax.data.protocol import SEEN_SUBJECTS
 from tcjax.evaluation import tables
@@ -77,7 +84,11 @@ BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
 """Default seed of those resamples: a given input and seed give the same intervals."""
 CONFIDENCE = 0.95
-"""Coverage of the claims' percentile intervals."""
+"""Coverage of the claims' intervals."""
+INTERVAL_METHOD = (
+    "t-interval over takes: the frame-weighted margin ± t(T−1) × its cluster-robust (CR1) "
+    "standard error, takes (subject, sequence) as clusters")
+"""What ``interval_mm`` is, as ``claims.json`` names it."""
 
 GROUPS: tuple[str, ...] = ("seen", "unseen", "all")
 EXTRA_METRICS: Mapping[str, Callable[[np.ndarray, np.ndarray], float]] = {
@@ -279,7 +290,7 @@ def extra_metrics(
     }
 
 
-# --- the claims, with a bootstrap over whole takes -----------------------------------------------
+# --- the claims, with intervals over whole takes --------------------------------------------------
 
 
 def take_labels(subject_N: np.ndarray, sequence_N: np.ndarray) -> np.ndarray:
@@ -320,6 +331,49 @@ def percentile_interval(values_R: np.ndarray, confidence: float) -> tuple[float,
     return float(lo), float(hi)
 
 
+def student_t_quantile(p: float, df: int) -> float:
+    """The ``p`` quantile (``0 < p < 1``) of Student's t with ``df`` ≥ 1 degrees of freedom, by
+    bisection on its CDF, the regularised incomplete beta: for x ≥ 0,
+    ``P(T ≤ x) = 1 − ½ I(df / (df + x²); df/2, ½)`` (``jax.scipy.special.betainc``, float32:
+    accurate to about 1e-5 relative, far below the intervals' rounding)."""
+    if not 0 < p < 1 or df < 1:
+        raise ValueError(f"p must be in (0, 1) and df >= 1, got {p}, {df}")
+    if p < 0.5:
+        return -student_t_quantile(1 - p, df)
+    tail = 1.0 - p  # P(T > x) = ½ I(df / (df + x²); df/2, ½), decreasing in x
+
+    def upper(x: float) -> float:
+        return 0.5 * float(betainc(df / 2, 0.5, df / (df + x * x)))
+
+    lo, hi = 0.0, 1.0
+    while upper(hi) > tail:
+        hi *= 2.0
+    for _ in range(100):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if upper(mid) > tail else (lo, mid)
+        if hi - lo < 1e-9 * max(1.0, hi):
+            break
+    return (lo + hi) / 2
+
+
+def take_t_interval(margin_N: np.ndarray, take_N: np.ndarray, confidence: float
+                    ) -> tuple[float, float] | None:
+    """The t-interval over takes of the frame-weighted mean of ``margin_N`` (``(N,)``; ``take_N``
+    its frames' takes, 0..T−1): mean ± t(T−1) · SE, SE² = T/(T−1) · Σ_t w_t² (d_t − mean)² with
+    d_t the take's mean and w_t its share of the frames (the cluster-robust CR1 variance of a
+    weighted mean). None with fewer than two takes."""
+    num_takes = int(take_N.max()) + 1
+    if num_takes < 2:
+        return None
+    counts = take_sums(np.ones(len(take_N)), take_N, num_takes)
+    d_T = take_sums(margin_N, take_N, num_takes) / counts
+    w_T = counts / counts.sum()
+    mean = float(w_T @ d_T)
+    se = math.sqrt(num_takes / (num_takes - 1) * float(np.sum(w_T**2 * (d_T - mean) ** 2)))
+    half = student_t_quantile((1 + confidence) / 2, num_takes - 1) * se
+    return mean - half, mean + half
+
+
 def verdict(interval_mm: tuple[float, float] | None) -> str:
     """``"holds"`` when the interval of baseline − stream lies above 0, ``"fails"`` below 0,
     ``"not resolved"`` when it contains 0 or there is none (fewer than two takes)."""
@@ -332,22 +386,27 @@ def verdict(interval_mm: tuple[float, float] | None) -> str:
 def claim_interval(stream_N: np.ndarray, baseline_N: np.ndarray, take_N: np.ndarray,
                    draws_RxT: np.ndarray | None, confidence: float) -> dict[str, Any]:
     """One claim from per-frame errors (mm, ``(N,)`` each, the same frames): both MPJPEs,
-    ``margin_mm`` (baseline − stream), the point-estimate ``holds``, and the bootstrap
-    ``interval_mm`` of the margin (``[lo, hi]``; None with fewer than two takes, where whole-take
-    resampling cannot see any spread between takes) and its ``verdict``.
+    ``margin_mm`` (baseline − stream), the point-estimate ``holds``, the t-interval over takes
+    of the margin (``interval_mm``, ``[lo, hi]``, ``take_t_interval``) and its ``verdict``, and
+    the percentile bootstrap of whole takes (``bootstrap_interval_mm``). Both intervals are None
+    with fewer than two takes, where nothing shows the spread between takes.
 
     ``take_N``: each frame's take, 0..T−1; ``draws_RxT``: ``take_draws`` (both streams are
     resampled with the same draws, so the interval is of their paired difference)."""
     num_takes = int(take_N.max()) + 1
     a, b = float(stream_N.mean()), float(baseline_N.mean())
-    interval = None
+    margin_N = baseline_N - stream_N
+    interval = take_t_interval(margin_N, take_N, confidence)
+    bootstrap = None
     if num_takes >= 2 and draws_RxT is not None:
         counts = take_sums(np.ones(len(take_N)), take_N, num_takes)
-        sums = take_sums(baseline_N - stream_N, take_N, num_takes)
-        interval = percentile_interval(resampled_means(sums, counts, draws_RxT), confidence)
+        sums = take_sums(margin_N, take_N, num_takes)
+        bootstrap = percentile_interval(resampled_means(sums, counts, draws_RxT), confidence)
     return {"stream_mm": a, "baseline_mm": b, "margin_mm": b - a, "holds": bool(a < b),
             "interval_mm": None if interval is None else list(interval),
-            "verdict": verdict(interval)}
+            "verdict": verdict(interval),
+            "bootstrap_interval_mm": None if bootstrap is None else list(bootstrap),
+            "bootstrap_verdict": verdict(bootstrap)}
 
 
 def claims_check(
@@ -381,7 +440,8 @@ def claims_check(
         else:
             c |= {k: float(errors_N[s].mean()) if num_takes and s in errors_N else None
                   for k, s in (("stream_mm", stream), ("baseline_mm", baseline))}
-            c |= {"margin_mm": None, "holds": None, "interval_mm": None, "verdict": None}
+            c |= {"margin_mm": None, "holds": None, "interval_mm": None, "verdict": None,
+                  "bootstrap_interval_mm": None, "bootstrap_verdict": None}
         out.append(c | {"takes": num_takes, "resamples": resamples})
     return out
 
@@ -397,9 +457,10 @@ def claims_summary(p: Predictions, groups_N: np.ndarray, resamples: int = BOOTST
         "on": "unseen subjects, 21 joints, MPJPE (mm), frames of extra_metrics.json",
         "frames": int(m.sum()),
         "takes": len(set(takes.tolist())),
-        "interval": (f"{CONFIDENCE:.0%} percentile bootstrap of margin_mm (baseline − stream): "
-                     "whole takes (subject, sequence) drawn with replacement, both streams' "
-                     "MPJPE over the pooled frames"),
+        "interval": f"{CONFIDENCE:.0%} {INTERVAL_METHOD}, of margin_mm (baseline − stream)",
+        "bootstrap_interval": (f"{CONFIDENCE:.0%} percentile bootstrap of margin_mm: whole "
+                               "takes drawn with replacement, both streams' MPJPE over the "
+                               "pooled frames"),
         "verdicts": "holds: interval above 0; fails: below 0; not resolved: it contains 0, or "
                     "fewer than 2 takes (no interval). holds (bool): the point estimate alone",
         "confidence": CONFIDENCE,
@@ -472,24 +533,34 @@ def format_extra(extra_joints: Mapping[str, Mapping[str, Mapping[str, float | No
     return "\n".join(lines) + "\n"
 
 
+def _ci(interval: Sequence[float] | None, takes: int, confidence: float, name: str) -> str:
+    if interval is None:
+        return f"[no {name}: {takes} take, no spread between takes]"
+    return f"[{confidence * 100:g} % {name} {_mm(interval[0])}, {_mm(interval[1])}]"
+
+
 def _claim_line(c: Mapping[str, Any], confidence: float) -> str:
-    """``- <claim>: a vs b mm, difference d mm [95 % CI lo, hi] — <verdict>``."""
+    """``- <claim>: a vs b mm, difference d mm [95 % t-CI lo, hi] — <verdict> (bootstrap
+    [lo, hi]: <verdict>)``."""
     head = f"- {c['claim']}: {_mm(c['stream_mm'])} vs {_mm(c['baseline_mm'])} mm"
     if c["verdict"] is None:
         return f"{head} — n/a"
-    if c["interval_mm"] is None:
-        ci = f"[no interval: {c['takes']} take, its spread cannot be resampled]"
-    else:
-        ci = f"[{confidence * 100:g} % CI {_mm(c['interval_mm'][0])}, {_mm(c['interval_mm'][1])}]"
-    return f"{head}, difference {_mm(c['margin_mm'])} mm {ci} — {c['verdict']}"
+    line = (f"{head}, difference {_mm(c['margin_mm'])} mm "
+            f"{_ci(c['interval_mm'], c['takes'], confidence, 't-CI')} — {c['verdict']}")
+    if "bootstrap_interval_mm" in c:
+        line += (f" (bootstrap {_ci(c['bootstrap_interval_mm'], c['takes'], confidence, 'CI')}:"
+                 f" {c['bootstrap_verdict']})")
+    return line
 
 
 def format_claims(claims: Mapping[str, Any]) -> str:
-    """One line per claim: both errors, their difference (baseline − stream) with its bootstrap
-    interval, and the verdict (``n/a`` when it cannot be told)."""
+    """One line per claim: both errors, their difference (baseline − stream) with its
+    t-interval over takes and the verdict (``n/a`` when it cannot be told), then the percentile
+    bootstrap's interval and verdict."""
     confidence = claims.get("confidence", CONFIDENCE)
     lines = [f"The paper's claims on {claims['on']} ({claims['frames']} frames, "
-             f"{claims['takes']} takes; intervals: {claims['resamples']} bootstrap resamples of "
-             f"whole takes, seed {claims['seed']}):"]
+             f"{claims['takes']} takes; verdicts by the t-interval over takes, t(T−1) × the "
+             f"cluster-robust standard error; beside it {claims['resamples']} bootstrap "
+             f"resamples of whole takes, seed {claims['seed']}):"]
     lines += [_claim_line(c, confidence) for c in claims["claims"]]
     return "\n".join(lines) + "\n"
