@@ -6,18 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from data_pipelines.total_capture import sequence
 from data_pipelines.total_capture.options import BuildOptions
 from tcjax.formats import totalcapture as tc
+from tcjax.streams import capture as capture_lib
 from tcjax.streams import volumes as volumes_lib
 
 
 def _mattes(capture, options):
     index = tc.index_capture(capture)
     entry = index.get(1, "walking2")
-    inputs = sequence.sequence_inputs(entry, index.calibration, options)
-    streams = sequence.frame_mattes(entry, inputs.matte_source, options,
-                                    inputs.alignment.slices, inputs.numbers)
+    inputs = capture_lib.sequence_inputs(entry, index.calibration, options)
+    streams = capture_lib.frame_mattes(entry, inputs.matte_source, options,
+                                       inputs.alignment.slices, inputs.numbers)
     hw, _ = volumes_lib.working_cameras(inputs.cams, options.matte_width)
     return [[m for m in s] for s in streams], hw
 

@@ -40,6 +40,8 @@ from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
 from tcjax.data.protocol import sequence_label
 from tcjax.formats import totalcapture as tc
+from tcjax.streams.capture import read_rig
+from tcjax.streams.volumes import matte_size
 from tcjax.util import files
 
 
@@ -73,8 +75,8 @@ def report_path(reports_dir: Path, label: str) -> Path:
 def check_scratch_space(job: SequenceJob, directory: Path) -> None:
     """OSError (ENOSPC) naming ``directory`` unless its filesystem can hold the job's scratch
     files (``scratch.scratch_bytes`` of its ``pool.expected_frames`` frames)."""
-    numbers, cams = sequence.read_rig(job.calibration, job.options)
-    hw = sequence.matte_size(int(cams[0].height), int(cams[0].width), job.options.matte_width)
+    numbers, cams = read_rig(job.calibration, job.options)
+    hw = matte_size(int(cams[0].height), int(cams[0].width), job.options.matte_width)
     options = job.options
     needed = scratch.scratch_bytes(
         pool.expected_frames(job.entry), options.output, options.grid_size, hw, len(numbers)

@@ -35,16 +35,12 @@ import tqdm
 
 from data_pipelines.total_capture import scratch
 from data_pipelines.total_capture.options import BuildOptions
-from data_pipelines.total_capture.sequence import (
-    BuiltSequence,
-    SharedCentres,
-    build_sequence,
-    matte_size,
-    read_rig,
-)
+from data_pipelines.total_capture.sequence import BuiltSequence, SharedCentres, build_sequence
 from data_pipelines.total_capture.skeletons import SubjectSkeleton
 from tcjax.data.protocol import sequence_label
 from tcjax.formats import totalcapture as tc
+from tcjax.streams.capture import read_rig
+from tcjax.streams.volumes import matte_size
 from tcjax.util.progress import bar_options
 
 # ----------------------------------------------------------------------------- in a worker

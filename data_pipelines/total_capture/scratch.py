@@ -51,7 +51,7 @@ def frame_bytes(
     Args:
       output: 'pvh', 'mattes' or 'crops' (``BuildOptions.output``).
       grid_size: voxels along each edge of the volume.
-      matte_hw: (h, w) pixels of the working mattes (``sequence.matte_size``).
+      matte_hw: (h, w) pixels of the working mattes (``tcjax.streams.volumes.matte_size``).
       num_cameras: C, the cameras of the dataset's examples.
       crop_px: the crops' side (``BuildOptions.crop_px``).
     """

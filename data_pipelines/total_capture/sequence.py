@@ -1,11 +1,11 @@
 """One TotalCapture sequence → scratch arrays on disk → its per-frame examples.
 
-``build_sequence`` reads one sequence through ``tcjax.formats.totalcapture``, cuts its streams to
-one length (``align_streams``), turns each frame set into C soft mattes, one per camera of
-``BuildOptions.cameras`` (default: all the calibration has); they are the dataset's own, or
-background subtraction against the camera's clean plate with ``tcjax.streams.matting``), downsamples
-them and, for the ``pvh`` output, computes a PVH volume centred on the performer found without
-ground truth (``tcjax.streams.pvh``, jit, batched over frames). Per-frame arrays go to ``.npy``
+``build_sequence`` reads one sequence through ``tcjax.streams.capture`` (its streams cut to one
+length by ``align_streams``, and each frame set's C soft mattes, one per camera of
+``BuildOptions.cameras``, default all the calibration has: the dataset's own, or background
+subtraction against the camera's clean plate), downsamples them and, for the ``pvh`` output,
+computes a PVH volume centred on the performer found without ground truth
+(``tcjax.streams.volumes``, jit, batched over frames). Per-frame arrays go to ``.npy``
 files in a scratch directory (by ordinary writes, ``scratch.ArrayWriter``, so a full disk is an
 error naming the file), so memory stays bounded by one chunk of frames whatever the sequence length.
 A sequence where no frame shows a performer is an error; one where many frames show none, a
@@ -26,7 +26,6 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from data_pipelines.total_capture import scratch
@@ -36,143 +35,18 @@ from tcjax.data.protocol import camera_arrays, sequence_label
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry import cameras as cameras_lib
 from tcjax.streams import crops as crops_lib
-from tcjax.streams import matting
+from tcjax.streams.capture import frame_mattes, read_motion, sequence_inputs
 from tcjax.streams.volumes import (
     check_performer_found,
     downsample_matte,
     fill_missing_centres,
     find_centres,
-    matte_size,
     pvh_volumes,
     search_box,
     working_cameras,
 )
 
 logger = logging.getLogger(__name__)
-
-# ----------------------------------------------------------------------------- mattes
-
-
-def _area_resize(image_HxWx3: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """A uint8 image area-averaged to ``hw`` (h, w) (``BuildOptions.matting_width``)."""
-    return cv2.resize(image_HxWx3, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
-
-
-def matte_source(entry: tc.SequenceEntry, options: BuildOptions, cams: Sequence[int]) -> str:
-    """'given' or 'clean_plate': where the mattes of cameras ``cams`` (1-based) come from under
-    ``options.matte_source`` ('auto': given where the sequence has them for every camera)."""
-    has_given = all(k in entry.mattes for k in cams)
-    if options.matte_source == "given" or (options.matte_source == "auto" and has_given):
-        return "given"
-    return "clean_plate"
-
-
-def _matte_streams(
-    entry: tc.SequenceEntry, options: BuildOptions, cams: Sequence[int]
-) -> tuple[str, dict[str, int]]:
-    """Where this sequence's mattes come from (``matte_source``) for cameras ``cams``
-    (1-based) and the extra stream lengths that alignment must respect (the given mattes)."""
-    if matte_source(entry, options, cams) == "given":
-        canonical = tc.sequence_paths(".", entry.subject, entry.sequence, max(cams))
-        for k in cams:
-            if k not in entry.mattes:
-                path = entry.directory / "mattes" / canonical.mattes[k - 1].name
-                raise tc.FormatError(path, None, "file not found (matte_source='given')")
-        return "given", {f"matte_cam{k}": entry.frame_counts[f"matte_cam{k}"] for k in cams}
-    for k in cams:
-        if k not in entry.clean_plates:
-            raise tc.FormatError(
-                entry.directory / "clean_plates" / f"cam{k}.png",
-                None,
-                f"missing clean plate of camera {k} (neither here nor in the capture's "
-                "clean_plates/), and the sequence has no mattes of its own",
-            )
-    return "clean_plate", {}
-
-
-def frame_mattes(
-    entry: tc.SequenceEntry,
-    source: str,
-    options: BuildOptions,
-    slices: Mapping[str, slice],
-    cams: Sequence[int],
-) -> list[Iterator[np.ndarray]]:
-    """One iterator per camera of ``cams`` (1-based) yielding its aligned frames' soft mattes
-    (H, W) float32 in [0, 1]."""
-
-    def given(k: int) -> Iterator[np.ndarray]:
-        s = slices[f"matte_cam{k}"]
-        yield from tc.iter_given_mattes(entry.mattes[k], s.start, s.stop)
-
-    def subtracted(k: int) -> Iterator[np.ndarray]:
-        plate = tc.read_clean_plate(entry.clean_plates[k])
-        hw = matte_size(*plate.shape[:2], options.matting_width)
-        resize = hw != plate.shape[:2]
-        small_plate = _area_resize(plate, hw) if resize else plate
-        s = slices[f"cam{k}"]
-        for image in tc.iter_video_frames(entry.video(k), s.start, s.stop):
-            if image.shape != plate.shape:
-                raise tc.FormatError(
-                    entry.clean_plates[k], None,
-                    f"clean plate is {plate.shape}, camera {k}'s video frames are {image.shape}",
-                )  # fmt: skip
-            frame = _area_resize(image, hw) if resize else image
-            yield matting.soft_matte(frame, small_plate, method=options.matting_method)
-
-    make = given if source == "given" else subtracted
-    return [make(k) for k in cams]
-
-
-# ----------------------------------------------------------------------------- inputs
-
-
-_REQUIRED_STREAMS = ("gt_pos", "gt_ori", "imu", "calib_imu_bone", "calib_imu_ref")
-
-
-def _check_inputs_present(entry: tc.SequenceEntry, cams: Sequence[int]) -> None:
-    """FormatError naming the first expected file (canonical name) the sequence lacks, of its
-    text streams and the videos of cameras ``cams`` (1-based)."""
-    canonical = tc.sequence_paths(".", entry.subject, entry.sequence, max(cams))  # names only
-    for stream in _REQUIRED_STREAMS:
-        if stream not in entry.files:
-            path = entry.directory / getattr(canonical, stream).name
-            raise tc.FormatError(path, None, f"file not found (stream {stream!r})")
-    for k in cams:
-        if k not in entry.videos:
-            path = entry.directory / canonical.videos[k - 1].name
-            raise tc.FormatError(path, None, f"file not found (video of camera {k})")
-
-
-def read_motion(
-    entry: tc.SequenceEntry, slices: Mapping[str, slice]
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Ground truth and IMU streams cut by the alignment: (per-frame arrays, per-sequence ones)."""
-    pos = tc.read_vicon_positions(entry.path("gt_pos"))
-    ori = tc.read_vicon_orientations(entry.path("gt_ori"))
-    imu = tc.read_xsens(entry.path("imu"))
-    bone = tc.read_imu_calibration(entry.path("calib_imu_bone"))
-    ref = tc.read_imu_calibration(entry.path("calib_imu_ref"))
-    # The index counted lines; a reader that parsed a different number means a corrupt file.
-    for stream, n in (("gt_pos", len(pos.joints_TxJx3)), ("gt_ori", len(ori.quat_wxyz_TxJx4)),
-                      ("imu", len(imu.quat_wxyz_TxSx4))):  # fmt: skip
-        if n != entry.frame_counts[stream]:
-            raise tc.FormatError(
-                entry.path(stream), None,
-                f"parsed {n} frames, the index counted {entry.frame_counts[stream]}",
-            )  # fmt: skip
-    joints = pos.joints_TxJx3[slices["gt_pos"]]
-    joint_quat = ori.quat_wxyz_TxJx4[slices["gt_ori"]]
-    per_frame = {
-        "joints": joints,
-        "joint_quat_wxyz": joint_quat,
-        "imu_quat_wxyz": imu.quat_wxyz_TxSx4[slices["imu"]],
-        "imu_acc": imu.acc_TxSx3[slices["imu"]],
-    }
-    per_sequence = {
-        "imu_bone_wxyz": bone.quat_wxyz_Sx4,
-        "imu_ref_wxyz": ref.quat_wxyz_Sx4,
-    }
-    return per_frame, per_sequence
 
 
 class SharedCentres:
@@ -219,37 +93,6 @@ class SharedCentres:
 
 
 # ----------------------------------------------------------------------------- one sequence
-
-
-@dataclasses.dataclass(frozen=True)
-class SequenceInputs:
-    """What one sequence's build reads, found and aligned before any frame is.
-
-    Attributes:
-      numbers: the 1-based numbers of the cameras it uses (``BuildOptions.cameras``).
-      cams: their calibrated cameras, at the videos' resolution.
-      matte_source: 'given' or 'clean_plate' (``matte_source``).
-      lengths: the frame count of every stream read, before alignment.
-      alignment: how those streams are cut to one length (``tc.align_streams``).
-    """
-
-    numbers: tuple[int, ...]
-    cams: list[cameras_lib.Camera]
-    matte_source: str
-    lengths: Mapping[str, int]
-    alignment: tc.Alignment
-
-
-def sequence_inputs(
-    entry: tc.SequenceEntry, calibration: Path, options: BuildOptions
-) -> SequenceInputs:
-    """The cameras, the matte source and the alignment of one sequence under ``options``;
-    FormatError naming the file when one it needs is missing or no frame is left."""
-    numbers, cams = read_rig(calibration, options)
-    _check_inputs_present(entry, numbers)
-    source, matte_lengths = _matte_streams(entry, options, numbers)
-    lengths, alignment = _align(entry, numbers, matte_lengths, options.align_policy)
-    return SequenceInputs(tuple(numbers), list(cams), source, lengths, alignment)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -362,34 +205,6 @@ def _matte_report(
                 "matte_files": {f"cam{k}": relative(entry.mattes[k]) for k in cams}}
     return {"mattes": f"clean_plate:{options.matting_method}",
             "clean_plates": {f"cam{k}": relative(entry.clean_plates[k]) for k in cams}}
-
-
-def read_rig(
-    calibration: Path, options: BuildOptions
-) -> tuple[tuple[int, ...], list[cameras_lib.Camera]]:
-    """The numbers (1-based) and cameras, from ``calibration.cal``, of ``options.cameras`` (every
-    camera of the calibration by default); FormatError naming the calibration's header line
-    when it lacks one of them."""
-    cams = tc.read_calibration(calibration)
-    try:
-        numbers = options.camera_numbers(len(cams))
-    except ValueError as e:
-        raise tc.FormatError(calibration, 1, str(e)) from e
-    return numbers, [cams[k - 1] for k in numbers]
-
-
-def _align(
-    entry: tc.SequenceEntry, cams: Sequence[int], matte_lengths: Mapping[str, int], policy: str
-) -> tuple[dict[str, int], tc.Alignment]:
-    """The frame counts of the streams a build reads (ground truth, IMUs, the videos of cameras
-    ``cams``, and the given mattes in ``matte_lengths``) and their ``align_streams`` under
-    ``policy``; FormatError when no frame is left."""
-    streams = ("gt_pos", "gt_ori", "imu", *(f"cam{k}" for k in cams))
-    lengths = {s: int(entry.frame_counts[s]) for s in streams} | matte_lengths
-    alignment = tc.align_streams(lengths, policy, label=sequence_label(entry))
-    if alignment.num_frames == 0:
-        raise tc.FormatError(entry.directory, None, f"no frames left after alignment {lengths}")
-    return lengths, alignment
 
 
 def _sequence_constants(

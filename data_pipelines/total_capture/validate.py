@@ -21,16 +21,15 @@ import numpy as np
 
 from data_pipelines.total_capture.options import BuildOptions
 from data_pipelines.total_capture.pool import SequenceBuildError
-from data_pipelines.total_capture.sequence import matte_source, read_rig
 from data_pipelines.total_capture.skeletons import CALIBRATION_SEQUENCES
 from tcjax.data.protocol import sequence_label
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry.cameras import Camera
+from tcjax.streams.capture import REQUIRED_STREAMS, matte_source, read_rig
 
 MAX_LISTED = 20
 """Problems spelled out in the error; the rest are counted."""
 
-_REQUIRED_STREAMS = ("gt_pos", "gt_ori", "imu", "calib_imu_bone", "calib_imu_ref")
 _CAL_LINES_PER_CAMERA = 7
 
 
@@ -150,7 +149,7 @@ def _check_sequence(
     label = sequence_label(entry)
     canonical = tc.sequence_paths(".", entry.subject, entry.sequence, max(numbers))  # names only
     problems = []
-    for stream in _REQUIRED_STREAMS:
+    for stream in REQUIRED_STREAMS:
         if stream not in entry.files:
             path = entry.directory / getattr(canonical, stream).name
             problems.append(f"{label}: {path}: file not found (stream {stream!r})")
