@@ -20,6 +20,8 @@ from tcjax.data import protocol
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry import rotations
 from tcjax.geometry.skeleton import TOTALCAPTURE_21
+from tcjax.streams import pvh
+from tcjax.streams import volumes as volumes_lib
 from tests.oracles import kinematics_numpy
 
 MATTES = BuildOptions(output="mattes")
@@ -135,15 +137,15 @@ def test_a_sequence_without_a_performer_is_an_error_naming_it(capture, tmp_path)
 def test_many_frames_without_a_performer_warn_with_the_count(
     capture, tmp_path, monkeypatch, caplog
 ):
-    real = sequence.pvh.find_performer_centre
+    real = pvh.find_performer_centre
 
     def lose_two(*args, **kwargs):
         centres = np.array(real(*args, **kwargs))
         centres[:2] = np.nan
         return centres
 
-    monkeypatch.setattr(sequence.pvh, "find_performer_centre", lose_two)
-    with caplog.at_level(logging.WARNING, logger=sequence.logger.name):
+    monkeypatch.setattr(pvh, "find_performer_centre", lose_two)
+    with caplog.at_level(logging.WARNING, logger=volumes_lib.logger.name):
         built = _build(capture, 1, "rom1", tmp_path / "s")
     assert built.report["frames_without_performer"] == 2
     assert "s1/rom1: NO PERFORMER FOUND in 2 of 5 frames (40%" in caplog.text
@@ -155,7 +157,7 @@ def test_many_frames_without_a_performer_warn_with_the_count(
 
 def test_the_dummy_capture_finds_its_performer(capture, tmp_path, caplog):
     """Every dummy sequence finds the performer in every frame (so no build of it warns)."""
-    with caplog.at_level(logging.WARNING, logger=sequence.logger.name):
+    with caplog.at_level(logging.WARNING, logger=volumes_lib.logger.name):
         for subject, name in ((1, "rom1"), (1, "walking2"), (4, "acting3")):
             built = _build(capture, subject, name, tmp_path / f"s{subject}_{name}")
             assert built.report["frames_without_performer"] == 0, built.label
