@@ -5,9 +5,9 @@
         [--convention_error=none] [--spawn] [--screenshot=view.png]
 
 Writes a ``.rrd`` file that the Rerun viewer opens (``rerun view.rrd``; ``pip install -e '.[view]'``
-installs both). Everything is read the way the dataset builder reads it
-(``data_pipelines.total_capture.sequence``: the same alignment, mattes and PVH), so what the
-recording shows is what the dataset holds. Entities, in the Vicon world (metres, +y up):
+installs both). Everything is read the way the dataset builder reads it (``tcjax.streams.capture``:
+the same alignment and mattes; ``tcjax.streams.volumes``: the same PVH), so what the recording
+shows is what the dataset holds. Entities, in the Vicon world (metres, +y up):
 
   world/cameras/camK            the camera's pose (world → camera, OpenCV axes) and pinhole (K,
                                 resolution); its distortion and full size as ``AnyValues``
@@ -49,14 +49,13 @@ import numpy as np
 from absl import app, flags
 from tqdm import tqdm
 
-from data_pipelines.total_capture import sequence as sequence_lib
-from data_pipelines.total_capture.options import BuildOptions
 from tcjax.evaluation import scoring
 from tcjax.evaluation.tables import STREAM_NAMES
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry import cameras as cameras_lib
 from tcjax.geometry import rotations
 from tcjax.geometry.skeleton import IMU_SITES, TOTALCAPTURE_21, imu_joint_indices
+from tcjax.streams import capture as capture_lib
 from tcjax.streams import imu
 from tcjax.streams import volumes as volumes_lib
 from tcjax.util import progress
@@ -145,7 +144,7 @@ def bone_frames(per_frame: Mapping[str, np.ndarray], per_sequence: Mapping[str, 
                 convention_error: str = "none") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per IMU site (``IMU_SITES`` order): the IMU solve's bone rotations ``(F, S, 3, 3)``, the
     Vicon orientations of the same joints ``(F, S, 3, 3)`` and the angle between them
-    ``(F, S)`` in degrees, from ``sequence.read_motion``'s arrays."""
+    ``(F, S)`` in degrees, from ``tcjax.streams.capture.read_motion``'s arrays."""
     q_imu, q_bone, q_ref = misread(convention_error, per_frame["imu_quat_wxyz"],
                                    per_sequence["imu_bone_wxyz"], per_sequence["imu_ref_wxyz"])
     R_imu = np.asarray(imu.bone_orientations(q_imu, q_bone, q_ref), np.float64)
@@ -352,7 +351,7 @@ class Written:
 
 
 def record(out: Path, capture: Path, subject: int, sequence: str, *,
-           frames: str | None = None, options: BuildOptions | None = None,
+           frames: str | None = None, options: capture_lib.CaptureOptions | None = None,
            image_width: int | None = 480, convention_error: str = "none",
            pvh_threshold: float = 0.3, workdir: Path | None = None,
            split: str | None = None) -> Written:
@@ -361,17 +360,18 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
     (it is renamed into place when complete).
 
     FormatError naming the file when an input is missing or corrupt, KeyError when the capture
-    has no such sequence, ValueError naming the flag for a bad value. ``options``: the builder
-    config's (default: the ``pvh`` config's, ``BuildOptions()``)."""
+    has no such sequence, ValueError naming the flag for a bad value. ``options``: how the
+    sequence is read, matted and turned into volumes (a builder config's ``BuildOptions`` is
+    one; default ``CaptureOptions()``, the same settings as the ``pvh`` config's)."""
     rr = _rerun()
-    options = options or BuildOptions()
+    options = options or capture_lib.CaptureOptions()
     index = tc.index_capture(capture)
     entry = index.get(subject, sequence)
     if index.calibration is None:
         raise tc.FormatError(tc.calibration_path(capture), None, "file not found")
-    inputs = sequence_lib.sequence_inputs(entry, index.calibration, options)
+    inputs = capture_lib.sequence_inputs(entry, index.calibration, options)
     win = window(inputs.alignment, *parse_frames(frames, inputs.alignment.num_frames))
-    per_frame, per_sequence = sequence_lib.read_motion(entry, win.slices)
+    per_frame, per_sequence = capture_lib.read_motion(entry, win.slices)
     R_imu, R_vicon, error_deg = bone_frames(per_frame, per_sequence, convention_error)
     joints = np.asarray(per_frame["joints"], np.float64)
     run = (None if workdir is None else
@@ -396,8 +396,8 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
 
     videos = [tc.iter_video_frames(entry.video(k), win.slices[f"cam{k}"].start,
                                    win.slices[f"cam{k}"].stop) for k in inputs.numbers]
-    mattes = sequence_lib.frame_mattes(entry, inputs.matte_source, options, win.slices,
-                                       inputs.numbers)
+    mattes = capture_lib.frame_mattes(entry, inputs.matte_source, options, win.slices,
+                                      inputs.numbers)
     hw, working = volumes_lib.working_cameras(inputs.cams, options.matte_width)
     rig = cameras_lib.stack_cameras(working)
     box = volumes_lib.search_box(inputs.cams, options.search_y_m)
@@ -450,7 +450,8 @@ def record(out: Path, capture: Path, subject: int, sequence: str, *,
 
 
 def _log_pvh(rec, rr, pending: Sequence[tuple[int, list[np.ndarray]]], rig: cameras_lib.Camera,
-             box: tuple[np.ndarray, np.ndarray], options: BuildOptions, threshold: float) -> None:
+             box: tuple[np.ndarray, np.ndarray], options: volumes_lib.VolumeOptions,
+             threshold: float) -> None:
     """The PVH of a chunk of frames, as the builder computes it (``centres_and_volumes``); the
     chunk is padded with empty mattes to ``options.chunk_frames`` frames, so that the PVH
     compiles once whatever the window's length."""
