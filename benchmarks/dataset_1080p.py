@@ -8,10 +8,12 @@ then, in this one process (one worker of the build's pool):
 
   decode        the take's 8 videos decoded and discarded: the floor of any build;
   decode_matte  the same, each frame set matted against the clean plates as the builder does
-                (``sequence.frame_mattes``);
-  build         ``sequence.build_sequence`` of the take: decode, matte, downsample, centre, PVH
-                and the scratch arrays (the tfds serialisation, measured by dataset_bench, is not
-                in it), warm: a first build compiles the PVH;
+                (``tcjax.streams.capture.frame_mattes``, which the builder runs);
+  build         the builder's own build of the take, through its public face
+                (``total_capture_dataset_builder.SequenceBuilder``, the function its pool runs
+                on each sequence, so the number is what a build worker does): decode, matte,
+                downsample, centre, PVH and the scratch arrays (the tfds serialisation, measured
+                by dataset_bench, is not in it), warm: a first build compiles the PVH;
 the last two with matting at the video's width (the default) and at each of
 ``--matting_widths`` (``BuildOptions.matting_width``: frames area-downsampled before matting).
 Each is reported in frame sets per second and as a ratio to the decode floor (the goal: the
@@ -31,10 +33,9 @@ import numpy as np
 from absl import app, flags
 
 from benchmarks.common import BENCH_JSON, absl_main, joint_occupancy, update_bench_json
-from data_pipelines.total_capture import sequence as sequence_lib
-from data_pipelines.total_capture import skeletons
-from data_pipelines.total_capture.total_capture_dataset_builder import Builder
+from data_pipelines.total_capture.total_capture_dataset_builder import Builder, SequenceBuilder
 from tcjax.formats import totalcapture as tc
+from tcjax.streams import capture as capture_lib
 from tcjax.synth.capture import SynthConfig, write_capture
 
 _FRAMES = flags.DEFINE_integer("frames", 16, "Frames of the synthetic take.")
@@ -56,17 +57,18 @@ def _decode(entry: tc.SequenceEntry, cameras: list[int]) -> int:
     return sum(1 for _ in zip(*streams, strict=True))
 
 
-def _decode_and_matte(entry: tc.SequenceEntry, inputs: sequence_lib.SequenceInputs,
+def _decode_and_matte(entry: tc.SequenceEntry, inputs: capture_lib.SequenceInputs,
                       options) -> int:
     """Decodes and mattes every frame set as the build does; returns the frame sets."""
-    streams = sequence_lib.frame_mattes(entry, inputs.matte_source, options,
-                                        inputs.alignment.slices, inputs.numbers)
+    streams = capture_lib.frame_mattes(entry, inputs.matte_source, options,
+                                       inputs.alignment.slices, inputs.numbers)
     return sum(1 for _ in zip(*streams, strict=True))
 
 
 def _quality(built: Path, options) -> dict[str, float]:
-    """Of one build's stored volumes: the mean occupancy of the voxel holding each ground-truth
-    joint, and the fraction of joints whose voxel is occupied (≥ 0.1), as pvh_sampling."""
+    """Of one build's stored volumes (``built``: its ``BuiltSequence.directory``, one ``<key>.npy``
+    per per-frame key): the mean occupancy of the voxel holding each ground-truth joint, and the
+    fraction of joints whose voxel is occupied (≥ 0.1), as pvh_sampling."""
     volumes = np.load(built / "volume.npy").astype(np.float32) / 255.0
     centres, joints = np.load(built / "volume_centre.npy"), np.load(built / "joints.npy")
     occupancy = np.stack([joint_occupancy(v, c, options.extent_m, j)
@@ -88,25 +90,24 @@ def run_benchmark() -> dict:
                                         width=_WIDTH.value, height=_HEIGHT.value))
         print(f"synthetic take {_WIDTH.value}x{_HEIGHT.value}, {_FRAMES.value} frames, in "
               f"{time.perf_counter() - t0:.0f} s")
-        index = tc.index_capture(root)
+        builder = SequenceBuilder(root, base, subjects=[1])  # measures the skeleton, untimed
+        builders = {width: builder.with_options(options) for width, options in routes.items()}
+        index = builder.index
         entry = index.get(1, "walking2")
-        inputs = sequence_lib.sequence_inputs(entry, index.calibration, base)
-        skeleton = skeletons.subject_skeletons(index, [1])[1]
+        inputs = capture_lib.sequence_inputs(entry, index.calibration, base)
         seconds, quality = {}, {}
         t = time.perf_counter()
         sets = _decode(entry, list(inputs.numbers))
         seconds["decode"] = time.perf_counter() - t
-        sequence_lib.build_sequence(entry, index.calibration, skeleton, base,
-                                    Path(tmp) / "warm")  # compiles the PVH
+        builder.build(entry, Path(tmp) / "warm")  # compiles the PVH
         for width, options in routes.items():
             t = time.perf_counter()
             _decode_and_matte(entry, inputs, options)
             seconds[f"decode_matte_{width}"] = time.perf_counter() - t
             t = time.perf_counter()
-            sequence_lib.build_sequence(entry, index.calibration, skeleton, options,
-                                        Path(tmp) / width)
+            built = builders[width].build(entry, Path(tmp) / width)
             seconds[f"build_{width}"] = time.perf_counter() - t
-            quality[width] = _quality(Path(tmp) / width, options)
+            quality[width] = _quality(built.directory, options)
         full = np.load(Path(tmp) / str(_WIDTH.value) / "volume.npy").astype(np.float32) / 255
         volume_diff = {w: round(float(np.abs(
             np.load(Path(tmp) / w / "volume.npy").astype(np.float32) / 255 - full).mean()), 5)

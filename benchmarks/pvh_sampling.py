@@ -7,8 +7,10 @@ mattes), or any two builder configs.
 
 Without ``--capture`` it first writes a synthetic capture of one subject (rom1, walking2, acting3)
 at ``--width``×``--height`` to a temporary directory. Each config builds the same sequences in
-this process (``sequence.build_sequence``: decoding, matting, centre finding, PVH); its first
-sequence includes jit compilation, so the build cost is reported per frame over the others.
+this process, by the builder's own per-sequence build through its public face
+(``total_capture_dataset_builder.SequenceBuilder``: decoding, matting, centre finding, PVH, as a
+build worker does, so the cost is a build's); its first sequence includes jit compilation, so
+the build cost is reported per frame over the others.
 
 Per config, on the stored 30³ volumes (occupancy in [0, 1]) and the ground-truth joints:
   s_per_frame        build seconds per frame set (wall, after the first sequence)
@@ -28,8 +30,7 @@ import numpy as np
 from absl import app, flags
 
 from benchmarks.common import BENCH_JSON, absl_main, joint_occupancy, update_bench_json
-from data_pipelines.total_capture import sequence, skeletons
-from data_pipelines.total_capture.total_capture_dataset_builder import Builder
+from data_pipelines.total_capture.total_capture_dataset_builder import Builder, SequenceBuilder
 from tcjax.formats import totalcapture as tc
 from tcjax.synth.capture import SynthConfig, write_capture
 
@@ -50,17 +51,14 @@ _OUT = flags.DEFINE_string("out", BENCH_JSON, "The JSON file whose pvh_sampling 
 def build_all(capture: Path, entries, options, scratch: Path) -> dict[str, np.ndarray | list]:
     """Builds ``entries`` under ``options``; their volumes (N, G, G, G) in [0, 1], centres,
     extents, joints, and each sequence's (seconds, frames)."""
-    calibration = tc.calibration_path(capture)
-    subject_skeletons = skeletons.subject_skeletons(tc.index_capture(capture),
-                                                    {e.subject for e in entries})
+    builder = SequenceBuilder(capture, options, {e.subject for e in entries})  # untimed
     scratch.mkdir(parents=True)
     out: dict[str, list] = {"volume": [], "volume_centre": [], "joints": [], "timing": []}
     for i, entry in enumerate(entries):
         start = time.perf_counter()
-        built = sequence.build_sequence(entry, calibration, subject_skeletons[entry.subject],
-                                        options, scratch / f"{i}")
+        built = builder.build(entry, scratch / f"{i}")
         out["timing"].append((time.perf_counter() - start, built.num_frames))
-        for _, example in sequence.frame_examples(built):
+        for _, example in builder.examples(built):
             for key in ("volume", "volume_centre", "joints"):
                 out[key].append(np.asarray(example[key]))
         extent = float(built.constants["volume_extent"])

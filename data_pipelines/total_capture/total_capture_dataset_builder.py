@@ -12,7 +12,8 @@ The description (README.md), citation (CITATIONS.bib) and tags (TAGS.txt) are re
 beside this file. The work is done by the modules beside it (``options``, ``skeletons``,
 ``sequence``, ``pool``, ``metadata``) and the dataset's contract by ``tcjax.data.protocol``; this
 module only maps them onto tfds. (The tfds test harness forbids ``os`` and ``open`` here, so files
-are touched through those modules only.)
+are touched through those modules only.) Code outside the builder reaches it through this module:
+``SequenceBuilder`` builds one sequence as a build does, for benchmarks that time or inspect it.
 
 Two things differ from a plain tfds builder. Every file the build will read is checked before the
 first frame set is processed (``validate``), so bad input fails in seconds naming the file. And a
@@ -30,8 +31,10 @@ function, so they give the same examples and the same metadata.
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import os
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -318,6 +321,63 @@ def build_order(names: list[str]) -> list[str]:
     spare the crops configs all matting."""
     output = {c.name: c.options.output for c in Builder.BUILDER_CONFIGS}
     return sorted(names, key=lambda name: output[name] == "crops")
+
+
+class SequenceBuilder:
+    """One sequence of a capture at a time, built as a build of this dataset builds each, outside
+    tfds: for benchmarks and tools that time or inspect one sequence's build.
+
+    ``build`` runs the function that the pool and Beam paths run on every sequence
+    (``sequence.build_sequence``: read and align the streams, matte, find the performer, the PVH,
+    mattes or crops, the scratch arrays) and ``examples`` the one that turns what it built into
+    the dataset's examples (``sequence.frame_examples``). The subjects' skeletons are measured
+    when it is made, as a build measures them before its first sequence, so ``build`` is one
+    sequence's work alone. Nothing is validated first (``validate.validate_build``), and nothing
+    is written but each ``build``'s ``out_dir``.
+
+    Args:
+      capture: a capture root in the layout of ``MANUAL_DOWNLOAD_INSTRUCTIONS``.
+      options: the build options, e.g. a config's of ``Builder.BUILDER_CONFIGS``.
+      subjects: the subjects whose sequences will be built (default: every subject the capture
+        has); their skeletons are measured on their range-of-motion takes.
+
+    Raises ``FormatError`` naming the file when the capture has no ``calibration.cal`` or a
+    skeleton's take is corrupt.
+    """
+
+    def __init__(self, capture: str | os.PathLike, options: BuildOptions,
+                 subjects: Iterable[int] | None = None):
+        self.index = tc.index_capture(capture)
+        if self.index.calibration is None:
+            raise tc.FormatError(tc.calibration_path(self.index.root), None, "file not found")
+        self.options = options
+        if subjects is None:
+            subjects = {e.subject for e in self.index.sequences}
+        self._skeletons = skeletons.subject_skeletons(self.index, subjects)
+
+    def build(self, entry: tc.SequenceEntry, out_dir: str | os.PathLike) -> sequence.BuiltSequence:
+        """Builds ``entry`` (a sequence of ``self.index``) into ``out_dir`` (created, in an
+        existing parent): one ``<key>.npy`` (T, ...) per per-frame key of the examples
+        (``BuiltSequence.directory``). KeyError naming the subject when it is not among
+        ``subjects``; otherwise the errors of ``sequence.build_sequence``."""
+        if entry.subject not in self._skeletons:
+            raise KeyError(f"s{entry.subject}: not among the subjects this SequenceBuilder "
+                           f"measured ({sorted(self._skeletons)})")
+        return sequence.build_sequence(entry, self.index.calibration,
+                                       self._skeletons[entry.subject], self.options,
+                                       Path(out_dir))
+
+    def with_options(self, options: BuildOptions) -> SequenceBuilder:
+        """A ``SequenceBuilder`` of the same capture and skeletons that builds under ``options``
+        (configs compared on one capture measure the skeletons once)."""
+        other = copy.copy(self)
+        other.options = options
+        return other
+
+    @staticmethod
+    def examples(built: sequence.BuiltSequence) -> Iterator[tuple[str, dict[str, Any]]]:
+        """(key, example) for every frame of ``built``, in frame order: the dataset's records."""
+        return sequence.frame_examples(built)
 
 
 def beam_requested(download_config: tfds.download.DownloadConfig) -> bool:
