@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tcjax.training import concurrent_runs, pipeline
+from tests import concurrent_targets
 from tests.helpers import fake_sources, tiny_config
 
 
@@ -18,17 +19,6 @@ def test_core_slots_split_the_cores_evenly_and_refuse_more_jobs_than_cores():
     for jobs in (0, 3):
         with pytest.raises(ValueError, match="jobs: expected 1 to 2"):
             concurrent_runs.core_slots(jobs, cores=[0, 1])
-
-
-def test_prerequisites_follow_the_streams_a_stage_reads():
-    reads = {"pvh": set(), "lstm_pvh": {"pvh"}, "lstm_imu": {"imu", "pvh"},
-             "fusion": {"pvh_tsp", "imu_tsp"}, "fusion_tricpm": {"tri_cpm_tsp", "imu_tsp"}}
-    writers = {"pvh": "pvh", "pvh_tsp": "lstm_pvh", "imu_tsp": "lstm_imu", "fused": "fusion"}
-    needs = concurrent_runs.prerequisites(reads, writers)
-    assert needs == {"pvh": set(), "lstm_pvh": {"pvh"}, "lstm_imu": {"pvh"},
-                     "fusion": {"lstm_pvh", "lstm_imu"},
-                     # tri_cpm_tsp's writer is not among these runs: read from the workdir.
-                     "fusion_tricpm": {"lstm_imu"}}
 
 
 def test_runs_start_by_depth_so_the_roots_train_beside_each_other():
@@ -50,17 +40,52 @@ def test_runs_start_by_depth_so_the_roots_train_beside_each_other():
         concurrent_runs.depths({"a": {"b"}, "b": {"a"}})
 
 
-def test_the_pipeline_knows_the_imu_stream_placed_on_vision_waits_for_the_convnet(tmp_path):
-    config = tiny_config()
-    pipe, selected = pipeline._open_pipeline(config, tmp_path, fake_sources().__getitem__,
-                                             fake_sources().__getitem__)
-    needs = pipe.prerequisites(selected)
-    assert needs["lstm_imu"] == {"pvh"}
-    config.imu.placement = "joint_mean"
-    pipe.config = config
-    assert pipe.prerequisites(selected)["lstm_imu"] == set()
+def _stage(run: str) -> str:
+    return run.split("/")[0]
 
 
+def _payload(directory, needs, runs):
+    """A run's payload for tests.concurrent_targets.record: the runs of the stages it needs."""
+    def payload(run):
+        after = [r.replace("/", "_") for r in runs if _stage(r) in needs[_stage(run)]]
+        return str(directory), run.replace("/", "_"), after
+    return payload
+
+
+def test_runs_start_when_their_prerequisites_finish_each_worker_on_its_own_cores(tmp_path):
+    runs = ["a/fold0", "a", "b", "c"]
+    needs = {"a": set(), "b": set(), "c": {"a", "b"}}
+    prepared, finished = [], []
+    concurrent_runs.train_concurrently(
+        runs, _stage, needs, steps_of=lambda run: 1, prepare=prepared.append,
+        target=concurrent_targets.record, payload=_payload(tmp_path, needs, runs),
+        finished=finished.append, jobs=2)
+    assert sorted(prepared) == sorted(finished) == sorted(runs) and finished[-1] == "c"
+    done = [json.loads(p.read_text()) for p in tmp_path.glob("*.done")]
+    assert len(done) == 4
+    cores = {}
+    for d in done:
+        assert cores.setdefault(d["pid"], d["cores"]) == d["cores"]  # a worker stays pinned
+    assert sorted(sum(cores.values(), [])) == sorted({c for v in cores.values() for c in v})
+    assert [len(v) for v in cores.values()] <= [len(s) for s in concurrent_runs.core_slots(2)]
+
+
+def test_a_failing_target_stops_the_others_and_a_lambda_is_refused(tmp_path):
+    needs = {"a": set(), "boom": set()}
+    with pytest.raises(concurrent_runs.RunFailed, match=r"^boom: RuntimeError: boom went off"):
+        concurrent_runs.train_concurrently(
+            ["boom", "a"], _stage, needs, steps_of=lambda run: 1, prepare=lambda run: None,
+            target=concurrent_targets.record, payload=_payload(tmp_path, needs, ["boom", "a"]),
+            finished=lambda run: None, jobs=1)
+    assert not (tmp_path / "a.done").exists()  # the one worker stopped at boom
+    with pytest.raises(ValueError, match="target: .* cannot be sent to a worker process"):
+        concurrent_runs.train_concurrently(
+            ["a"], _stage, {"a": set()}, steps_of=lambda run: 1, prepare=lambda run: None,
+            target=lambda payload: None, payload=lambda run: run, finished=lambda run: None,
+            jobs=1)
+
+
+@pytest.mark.heavy
 def test_two_jobs_train_the_same_runs_to_the_same_results(tmp_path):
     """Every run of the three stages in processes of their own, two at a time: the same best
     steps, validation errors and predictions as one after another in this process."""
@@ -93,6 +118,7 @@ def test_jobs_refuse_sources_a_run_process_cannot_be_handed(tmp_path):
     assert not (tmp_path / "summary.json").exists()
 
 
+@pytest.mark.heavy
 def test_a_failing_run_stops_the_others_and_names_itself(tmp_path):
     config = tiny_config()
     config.pvh.train.learning_rate = 1e30  # the first update makes the next loss non-finite

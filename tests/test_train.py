@@ -95,35 +95,36 @@ def _record_rows(records) -> np.ndarray:
 def test_cross_fitting_no_model_predicts_a_take_it_trained_on(trained):
     workdir, _, sources, _ = trained
     pipe = pipeline._Pipeline(tiny_config(), workdir, sources)
-    labels = folds.take_labels(pipe.frames["train"].index())
-    validation = set(labels[pipe.val_rows])
+    plan = pipe.plan
+    labels = folds.take_labels(pipe.feed.frames["train"].index())
+    validation = set(labels[plan.val_rows])
     training = set(labels) - validation
     assert validation == {"s1/acting1"} and len(training) == 3
     for stage in PAPER_STAGES:
-        assert pipe.cross_fitted(stage) == (stage.name != "fusion")
+        assert plan.cross_fitted(stage) == (stage.name != "fusion")
         predicted_by_folds = set()
-        for run in pipe.runs(stage):
+        for run in plan.runs(stage):
             data = pipe.data(run)
             trained_on = set(labels[_record_rows(data.train)])
             assert set(labels[_record_rows(data.val)]) == validation
             estimates = list((run.directory(workdir) / "estimates").glob("train.step*.npy"))
-            assert len(estimates) == pipe.read_later(stage)  # fused: never on training takes
+            assert len(estimates) == plan.read_later(stage)  # fused: never on training takes
             predicted = set(labels[np.isfinite(np.load(estimates[0])).all(axis=(1, 2))]
                             ) if estimates else set()
             assert not trained_on & predicted, run.name  # no take it trained on
             if run.fold is not None:
                 predicted_by_folds |= predicted
                 assert trained_on | predicted == training, run.name
-            elif pipe.cross_fitted(stage):
+            elif plan.cross_fitted(stage):
                 assert trained_on == training and predicted == validation
             else:
                 assert trained_on == training and not predicted
-        assert predicted_by_folds == (training if pipe.cross_fitted(stage) else set())
+        assert predicted_by_folds == (training if plan.cross_fitted(stage) else set())
     # The training split's streams are the folds' predictions: complete, and equal to them.
     for stage in stages.STAGES[:3]:
-        stream = pipe.stream(stage.writes)["train"]
+        stream = pipe.store.stream(stage.writes)["train"]
         assert np.isfinite(stream).all()
-        for run in pipe.runs(stage)[:-1]:
+        for run in plan.runs(stage)[:-1]:
             (path,) = (run.directory(workdir) / "estimates").glob("train.step*.npy")
             mine = np.isfinite(np.load(path)).all(axis=(1, 2))
             np.testing.assert_array_equal(np.asarray(stream)[mine], np.load(path)[mine])
@@ -230,17 +231,6 @@ def test_the_mean_pose_is_the_training_frames_mean_at_each_frames_centre(tmp_pat
     np.testing.assert_allclose(predictions["centre"], [x["volume_centre"] for x in test])
     np.testing.assert_allclose(predictions["mean_pose"],
                                expected + predictions["centre"][:, None, :], atol=1e-6)
-
-
-def test_training_mean_pose_counts_only_the_rows_given_with_finite_values():
-    joints = np.arange(4 * 2 * 3, dtype=np.float64).reshape(4, 2, 3)
-    centre = np.array([[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0], [9.0, 9.0, 9.0]])
-    joints[1, 0, 0] = np.nan
-    got = pipeline.training_mean_pose(joints, centre, np.array([0, 1, 2]))
-    np.testing.assert_allclose(got, (joints[0] - centre[0] + joints[2] - centre[2]) / 2)
-    centre[0, 1] = np.nan
-    with pytest.raises(ValueError, match="no training frame of 2"):
-        pipeline.training_mean_pose(joints, centre, np.array([0, 1]))
 
 
 def test_l2_loss_is_eq5_summed_over_coordinates_averaged_over_joints():
@@ -368,6 +358,7 @@ _SHARDED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.heavy
 def test_two_devices_split_the_batch_and_agree_with_one(tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                JAX_PLATFORMS="cpu")

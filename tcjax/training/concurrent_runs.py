@@ -2,29 +2,46 @@
 
     python -m tcjax.main --config=experiments/demo.py --workdir=work/demo --jobs=2
 
-A stage's runs (its fold runs and its run on all takes) never read each other's estimates, and
-a stage reads only the streams of the stages before it (tcjax.training.stages). So the runs of
-:func:`tcjax.training.pipeline.train_and_evaluate` form a graph: with ``jobs`` = N, N worker
-processes each take the next run whose prerequisites are trained (:func:`prerequisites`), stages
-that read only the data first and a stage's run on all takes before its fold runs
-(:func:`start_order`). Each worker is pinned to its own share of the
-CPU cores (:func:`core_slots`) and keeps its Python, JAX and compiled steps from one run to the
-next; a share of one core also tells XLA to use one thread (:data:`ONE_THREAD_XLA_FLAGS`): its
-thread pool costs a small model more than it gives (the demo's ConvNet trains about 15 %
-faster on one thread than on two, on a 2-core VM). A worker also writes its run's estimates,
-so the parent only prepares inputs, records ``summary.json`` as runs finish, and stops every
-worker when one run fails.
+:func:`train_concurrently` knows runs only through the callables it is given: the stage each
+run belongs to, the stages a stage waits for (``needs``: every run of those must have finished
+before any of its runs starts; tcjax.training.run_plan works them out from the streams the
+stages read), and the function that trains one run in a worker, a module-level ``target`` that
+is sent a picklable ``payload(run)`` (tcjax.training.pipeline gives ``fit_run_in_process`` and
+its ``RunPayload``). It imports nothing of the pipeline.
 
-This is for CPU machines, where one small model does not keep the cores busy: the demo's 17
-runs train in 4 min 58 s two at a time against 8 min 30 s to 9 min one after another (2-core
-VM, warm compilation cache). A GPU is one device that two processes would share: there
-``jobs`` must be 1.
+**Order.** The stages and what they wait for form a graph (``graphlib.TopologicalSorter``): a
+stage becomes ready when the stages it needs are done, and a stage is done when its last run
+has finished. With ``jobs`` = N, N worker processes each take the first ready run in
+:func:`start_order`: the stages that need nothing (the ConvNet, the CPM) first, so the long
+roots train beside each other instead of one after the last LSTM, and within a depth the runs
+with the most steps first, so a stage's run on all takes trains while its shorter fold runs
+share the other cores.
+
+**Workers.** Each worker is pinned to its own share of the CPU cores (:func:`core_slots`,
+``os.sched_setaffinity``) before JAX makes its CPU client, so that XLA's thread pool sees only
+those cores; on a share of one core XLA also runs on one thread (:data:`ONE_THREAD_XLA_FLAGS`),
+since threads on one core can only take turns. A worker keeps its Python, JAX and compiled
+steps from one run to the next (a stage's fold runs and its full run share their compiled
+step) and writes its run's estimates, so the parent only prepares inputs (``prepare``), records
+results as runs finish (``finished``) and stops every worker when one run fails.
+
+**Why the workers are made by hand.** ``concurrent.futures.ProcessPoolExecutor`` with a spawn
+context and an initializer would keep its workers between calls, and an initializer that takes
+a distinct share of the cores from a queue could pin each. But on Python 3.11 to 3.13 it cannot
+stop a call that is running: after a failure ``shutdown(cancel_futures=True)`` drops the runs
+not started and waits for the running ones, each a whole training run; and a worker that dies
+(killed for memory) breaks the pool for every call at once, without saying which run it was
+training. So each worker is a ``multiprocessing`` process with a pipe of its own, which the
+parent can terminate and whose death names its run.
+
+This is for CPU machines, where one small model does not keep all the cores busy. A GPU is one
+device that two processes would share: there ``jobs`` must be 1.
 
 **What it changes in the results.** A run depends only on its config, keys and data, not on
 what trains beside it, and a run with the same ``jobs`` on the same machine is repeated to the
-bit. But XLA's CPU code depends on how many cores the process may use: the demo's ConvNet
-pinned to one core validates at 141.6 mm where the same run on two cores gives 139.4 (the
-difference of the last bits, grown over 1000 steps of Adam). So ``--jobs=2`` and ``--jobs=1``
+bit. But XLA's CPU code depends on how many cores the process may use (how its reductions are
+split between threads), so a run pinned to one core and the same run on two differ in their
+last bits, and training grows that difference over its steps. So ``--jobs=2`` and ``--jobs=1``
 train to different, equally valid, results, as two machines do; compare runs made with the
 same ``jobs``. Over a few steps they agree to float precision (tests/test_concurrent_runs.py).
 """
@@ -33,10 +50,12 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import graphlib
 import logging
 import multiprocessing
 import multiprocessing.context
 import os
+import pickle
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from multiprocessing.connection import Connection, wait
@@ -69,18 +88,6 @@ def core_slots(jobs: int, cores: Sequence[int] | None = None) -> list[tuple[int,
     return slots
 
 
-def prerequisites(reads: Mapping[str, Sequence[str]], writers: Mapping[str, str]
-                  ) -> dict[str, set[str]]:
-    """Per stage, the stages whose runs must all be trained before any of its runs starts.
-
-    ``reads`` maps each stage to the streams it reads; ``writers`` maps a stream to the stage
-    that writes it (a stream without a writer among them, e.g. ``imu`` or the stream of a stage
-    not selected this time, is assumed there already: its estimates are read from the workdir).
-    """
-    return {stage: {writers[s] for s in streams if s in writers and writers[s] != stage}
-            for stage, streams in reads.items()}
-
-
 @contextlib.contextmanager
 def _environment(changes: Mapping[str, str]) -> Iterator[None]:
     """``os.environ`` with ``changes`` while the block runs (a worker process starts with it)."""
@@ -110,47 +117,50 @@ class RunFailed(RuntimeError):
     """A run failed in its worker process (its traceback is printed above)."""
 
 
+def _sorter(needs: Mapping[str, set[str]]) -> graphlib.TopologicalSorter:
+    """The stages of ``needs`` and, of what each needs, the stages among them; ValueError
+    naming a cycle."""
+    sorter = graphlib.TopologicalSorter(
+        {stage: {n for n in wanted if n in needs} for stage, wanted in needs.items()})
+    try:
+        sorter.prepare()
+    except graphlib.CycleError as e:
+        raise ValueError(f"stages: a cycle in what they read: {' → '.join(e.args[1])}") from e
+    return sorter
+
+
 def depths(needs: Mapping[str, set[str]]) -> dict[str, int]:
-    """Per stage, the longest chain of prerequisites below it (0: it reads only the data)."""
-    out: dict[str, int] = {}
-
-    def depth(stage: str, seen: tuple[str, ...] = ()) -> int:
-        if stage in seen:
-            raise ValueError(f"stages: a cycle in what they read: {' → '.join(seen + (stage,))}")
-        if stage not in out:
-            out[stage] = max((depth(n, seen + (stage,)) + 1 for n in needs.get(stage, ())
-                              if n in needs), default=0)
-        return out[stage]
-
-    for stage in needs:
-        depth(stage)
-    return out
+    """Per stage, the longest chain of prerequisites below it (0: it reads only the data).
+    Prerequisites that are not keys of ``needs`` are taken as done. ValueError naming a
+    cycle."""
+    sorter, out = _sorter(needs), {}
+    while sorter.is_active():
+        for stage in sorter.get_ready():
+            out[stage] = max((out[n] + 1 for n in needs[stage] if n in needs), default=0)
+            sorter.done(stage)
+    return {stage: out[stage] for stage in needs}
 
 
 def start_order(runs: Sequence[Any], stage_of: Callable[[Any], str],
                 needs: Mapping[str, set[str]], steps_of: Callable[[Any], int]) -> list[Any]:
     """``runs`` by the depth of their stage (:func:`depths`), then the most steps first, then in
-    training order. Every stage that reads only the data (the ConvNet, the CPM) starts before
-    any that waits, so the long roots run beside each other instead of one after the last LSTM;
-    and a stage's run on all takes starts before its fold runs, which then share the other
-    cores while it trains (two folds of half the steps beside it: no core waits)."""
+    the order given (module docstring, "Order")."""
     depth = depths(needs)
     return sorted(runs, key=lambda run: (depth.get(stage_of(run), 0), -steps_of(run)))
 
 
 def _serve(conn: Connection, cores: tuple[int, ...]) -> None:
-    """A worker process: pinned to ``cores`` before anything of JAX runs (so that XLA's
-    thread pool sees only them), it trains each payload it receives
-    (tcjax.training.pipeline.fit_run_in_process) and answers ``("ok", None)`` or ``("error",
-    text)``;
-    ``None`` ends it."""
+    """A worker process: pinned to ``cores`` before anything of JAX runs (so that XLA's thread
+    pool sees only them), it receives the function that trains a run (unpickling it imports its
+    module, after the pinning), calls it on each payload it receives and answers ``("ok",
+    None)`` or ``("error", text)``; ``None`` ends it."""
     os.sched_setaffinity(0, cores)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("tcjax").setLevel(logging.INFO)
-    from tcjax.training import pipeline  # here, after the pinning
+    target = conn.recv()
     while (payload := conn.recv()) is not None:
         try:
-            pipeline.fit_run_in_process(payload)
+            target(payload)
         except Exception as e:  # reported to the parent, which stops the others
             traceback.print_exc()
             conn.send(("error", f"{type(e).__name__}: {e}"))
@@ -162,13 +172,15 @@ def _serve(conn: Connection, cores: tuple[int, ...]) -> None:
 class _Worker:
     """One worker process on one share of the cores, and the run it is training."""
 
-    def __init__(self, context: multiprocessing.context.SpawnContext, slot: tuple[int, ...]):
+    def __init__(self, context: multiprocessing.context.SpawnContext, slot: tuple[int, ...],
+                 target: Callable[[Any], None]):
         self.slot = slot
         self.conn, child = context.Pipe()
         with _environment(_worker_environment(slot)):
             self.process = context.Process(target=_serve, args=(child, slot), daemon=True)
             self.process.start()
         child.close()
+        self.conn.send(target)
         self.run: Any = None
 
     def stop(self, force: bool) -> None:
@@ -181,41 +193,51 @@ class _Worker:
         self.conn.close()
 
 
+def _check_target(target: Callable[[Any], None]) -> None:
+    """``target`` must pickle (by reference: a module-level function) to reach a worker."""
+    try:
+        pickle.dumps(target)
+    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        raise ValueError(f"target: {target!r} cannot be sent to a worker process ({e}); give a "
+                         "module-level function") from e
+
+
 def train_concurrently(
     runs: Sequence[Any],
     stage_of: Callable[[Any], str],
     needs: Mapping[str, set[str]],
     steps_of: Callable[[Any], int],
     prepare: Callable[[Any], None],
+    target: Callable[[Any], None],
     payload: Callable[[Any], Any],
     finished: Callable[[Any], None],
     jobs: int,
 ) -> None:
     """Trains ``runs`` (in training order) ``jobs`` at a time, in ``jobs`` worker processes.
 
-    A run starts when every run of the stages ``needs[stage_of(run)]`` names has finished (runs of
-    stages not among ``runs`` count as finished), in :func:`start_order` (``steps_of(run)``: its
-    training steps). ``prepare(run)`` runs
-    in this process first (the run's input estimates); ``payload(run)`` is sent to a worker,
-    which passes it to :func:`tcjax.training.pipeline.fit_run_in_process`; ``finished(run)`` is
-    called here when it succeeded. A worker keeps its Python, JAX and compiled steps from one run to
-    the next (a stage's fold runs and its full run share their compiled step). The first
-    failure stops every worker and raises :class:`RunFailed` naming the run.
+    A run starts when every run of the stages ``needs[stage_of(run)]`` names has finished (runs
+    of stages not among ``runs`` count as finished), in :func:`start_order` (``steps_of(run)``:
+    its training steps). ``prepare(run)`` runs in this process first (the run's input
+    estimates); then a worker calls ``target(payload(run))``: ``target`` a module-level
+    function, ``payload(run)`` picklable. ``finished(run)`` is called here when it succeeded.
+    The first failure stops every worker and raises :class:`RunFailed` naming the run; a
+    ``target`` that does not pickle, or a cycle in ``needs``, raises ValueError before any
+    worker starts.
     """
+    _check_target(target)
     slots = core_slots(jobs)
+    stages = {stage_of(run): needs.get(stage_of(run), set()) for run in runs}
+    sorter = _sorter(stages)
+    ready = set(sorter.get_ready())
     pending = start_order(runs, stage_of, needs, steps_of)
     remaining = collections.Counter(stage_of(run) for run in runs)
-
-    def ready(run: Any) -> bool:
-        return not any(remaining[stage] for stage in needs.get(stage_of(run), ()))
-
     context = multiprocessing.get_context("spawn")
-    workers = [_Worker(context, slot) for slot in slots[:max(1, min(jobs, len(runs)))]]
+    workers = [_Worker(context, slot, target) for slot in slots[:max(1, min(jobs, len(runs)))]]
     failed = True
     try:
         while pending or any(w.run is not None for w in workers):
             for worker in workers:
-                startable = [run for run in pending if ready(run)]
+                startable = [run for run in pending if stage_of(run) in ready]
                 if worker.run is None and startable:
                     run = startable[0]
                     pending.remove(run)
@@ -241,7 +263,11 @@ def train_concurrently(
                 if status != "ok":
                     raise RunFailed(f"{_name(run)}: {text} (its traceback is printed above); "
                                     "the other runs were stopped")
-                remaining[stage_of(run)] -= 1
+                stage = stage_of(run)
+                remaining[stage] -= 1
+                if not remaining[stage]:
+                    sorter.done(stage)
+                    ready |= set(sorter.get_ready())
                 finished(run)
         failed = False
     finally:

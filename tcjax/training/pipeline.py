@@ -14,42 +14,61 @@ fusion layer's stream is read by nothing, so it trains once. A fold run trains f
 steps scaled by ``data.fold_steps`` (tcjax.training.folds.fold_num_steps: by default (K−1)/K of
 them).
 
-Workdir layout (``<stage>`` is one of pvh, lstm_pvh, lstm_imu, fusion; a run ``<run>`` is
-``<stage>``, trained on all training takes, or ``<stage>/fold<k>``)::
+The pieces, each in its own module:
+
+  tcjax.training.run_plan      which runs the selected stages take, what each waits for, and
+                               which rows each trains on and predicts (pure)
+  tcjax.training.records       what a stage's records are (its ``Source``) and the splits they
+                               are made from (``Feed``)
+  tcjax.training.stream_store  where each stream's estimates live, read back or made once
+  tcjax.training.tricpm_views  Tri-CPM's per-view detections, made with its stream
+  tcjax.training.concurrent_runs  runs that do not read each other trained at once (``jobs``)
+
+This module checks the config, opens the data, trains the runs and writes the predictions.
+
+Workdir layout (``<stage>`` is one of pvh, lstm_pvh, lstm_imu, fusion, and with Tri-CPM cpm,
+lstm_tricpm, fusion_tricpm; a run ``<run>`` is ``<stage>``, trained on all training takes, or
+``<stage>/fold<k>``)::
 
   <workdir>/cache/<split>/*.npy                 per frame: index, ground truth, volume centre,
                                                 IMU readings and the IMU stream at the volume
                                                 centre, ``imu_at_<placement>[_spine_spread].npy``
+  <workdir>/cache/crops/<split>/*.npy           the crops dataset's frames (Tri-CPM runs)
   <workdir>/<run>/checkpoints/                  orbax: the latest and the best by val. MPJPE
   <workdir>/<run>/metrics.jsonl                 one line per log interval and per validation
   <workdir>/<run>/estimates/<split>.step<N>.npy the best checkpoint's (step N) estimates, world
                                                 m; NaN in the rows the run does not predict (a
                                                 fold run: the other folds' takes; a cross-fitted
                                                 full run: the training split's training takes)
+  <workdir>/cpm/estimates/<split>.step<N>.views.npz  the CPM's per-view detections of an
+                                                evaluation split (tcjax.training.stream_store)
   <workdir>/mean_pose.npy                       (J, 3) the training frames' mean of joints −
                                                 centre, world m (stream ``mean_pose``)
   <workdir>/predictions/<split>.npz             every stream on the evaluation splits, world m
+  <workdir>/predictions/<split>.tri_cpm_views.npz  the CPM's per-view detections of the split's
+                                                frames and their triangulation, for pictures
   <workdir>/summary.json                        per run: best step and validation MPJPE (mm)
   <workdir>/fingerprint.json                    the dataset and config that made all of the
                                                 above (tcjax.training.workdir); another one is
                                                 refused
 
-Before anything is written the config is checked (:func:`check_config`), the dataset opened
-and the workdir's fingerprint compared, so a bad value, a missing dataset or a workdir made
-from other data leaves nothing behind.
+(docs/conventions.md, "Training outputs", gives the files the evaluation reads.) Before anything
+is written the config is checked (:func:`check_config`), the dataset opened and the workdir's
+fingerprint compared, so a bad value, a missing dataset or a workdir made from other data leaves
+nothing behind.
 
 Validation rows pick every run's best checkpoint and are never trained on.
 
 On a CPU machine ``jobs`` > 1 trains the runs that do not read each other at once, in worker
-processes on their own cores (tcjax.training.concurrent_runs); the workdir and its files are the
-same.
+processes on their own cores (tcjax.training.concurrent_runs, which calls
+:func:`fit_run_in_process` there); the workdir and its files are the same.
 
 Many JAX processes (tcjax.training.distributed): every process walks the same runs; process 0 alone
 writes the files above, and the others wait for what they then read.
 
 Randomness: the config's seed is split once into init, data and loop keys; each run folds in its
-stage's position in STAGES, and a fold run then its fold's number plus one (see
-tcjax.training.trainer for the steps).
+stage's position in STAGES, and a fold run then its fold's number plus one
+(tcjax.training.run_plan.Run.keys; tcjax.training.trainer for the steps).
 """
 
 from __future__ import annotations
@@ -61,7 +80,7 @@ import math
 import numbers
 import pickle
 import shutil
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -75,74 +94,31 @@ from tcjax.data import protocol
 from tcjax.models.conv3d import CONV_IMPLS
 from tcjax.models.pvh_net import KERNEL_INITS
 from tcjax.streams import imu
-from tcjax.training import concurrent_runs, distributed, folds
+from tcjax.training import concurrent_runs, distributed, folds, tricpm_views
 from tcjax.training import workdir as tcworkdir
+from tcjax.training.records import Feed, cache_splits
+from tcjax.training.run_plan import Run, RunPlan, split_names
 from tcjax.training.stages import (
     OPTIMIZERS,
     SECTIONS,
-    STAGES,
-    WRITERS,
     Stage,
     Stream,
     needs_imu,
     parse_stages,
 )
+from tcjax.training.stream_store import Estimate, PerSplit, StreamStore
 from tcjax.training.trainer import Data, Task, best_step, fit, load_state, make_mesh, run_result
 from tcjax.util import files
 
 SourceFn = Callable[[str], Sequence[Any]]
-PerSplit = dict[str, tcinput.NpyArray | np.ndarray]
-"""One stream's per-frame world estimates ``(N, J, 3)`` on each split."""
-
-MEAN_POSE_FILE = "mean_pose.npy"
 
 logger = logging.getLogger(__name__)
 
 # Per stage section: the train settings that count things, each a positive integer.
 _COUNTS = ("batch_size", "eval_batch_size", "num_steps", "eval_every_steps", "log_every_steps")
 
-
-@dataclasses.dataclass(frozen=True)
-class Run:
-    """One training of a stage: on every training take (``fold`` None) or without fold
-    ``fold`` (cross-fitting)."""
-
-    stage: Stage
-    fold: int | None = None
-
-    @property
-    def name(self) -> str:
-        return self.stage.name if self.fold is None else f"{self.stage.name}/fold{self.fold}"
-
-    def directory(self, workdir: Path) -> Path:
-        return workdir / self.name
-
-    def keys(self, keys: tuple[jax.Array, ...]) -> tuple[jax.Array, ...]:
-        """The run's (init, data, loop) keys from the config's."""
-        keys = tuple(jax.random.fold_in(k, STAGES.index(self.stage)) for k in keys)
-        if self.fold is None:
-            return keys
-        return tuple(jax.random.fold_in(k, self.fold + 1) for k in keys)
-
-
-def _estimates_path(run_dir: Path, split: str, step: int) -> Path:
-    """Where a run's per-frame estimates of ``split`` from its checkpoint ``step`` live.
-
-    Inside the run's own directory, so deleting a run to retrain it takes its outputs along;
-    named by step, so a run trained further never hands on stale estimates.
-    """
-    return run_dir / "estimates" / f"{split}.step{step}.npy"
-
-
-def _split_names(name: str, value: Sequence[str]) -> tuple[str, ...]:
-    """``config.data.<name>`` as a tuple of split names; a string, or a comma inside a name,
-    is refused with the command line's way to give several."""
-    splits = (value,) if isinstance(value, str) else tuple(value)
-    if isinstance(value, str) or any("," in s for s in splits):
-        raise ValueError(f"data.{name}: expected a tuple of split names, got {splits!r}; on the "
-                         f"command line repeat the flag: --config.data.{name}=a "
-                         f"--config.data.{name}=b")
-    return splits
+VIEWS_SUFFIX = "_views.npz"
+"""``predictions/<split>.<stream>`` + this: the per-view detections behind ``<stream>``."""
 
 
 def _is_int(value: Any) -> bool:
@@ -224,25 +200,7 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     _expect(_is_int(workers) and workers >= 0, "data.worker_count",
             "an integer >= 0 (0: read in the main process)", workers)
     parse_stages(config.stages)
-    _split_names("eval_splits", config.data.eval_splits)
-
-
-def training_mean_pose(joints_NxJx3: np.ndarray, centre_Nx3: np.ndarray, rows: np.ndarray
-                       ) -> np.ndarray:
-    """The mean pose ``(J, 3)`` float64, metres: the mean of ``joints − centre`` over the frames
-    ``rows`` whose ground truth and volume centre are finite; ValueError when none is."""
-    joints, centre = np.asarray(joints_NxJx3)[rows], np.asarray(centre_Nx3)[rows]
-    finite = np.isfinite(joints).all(axis=(1, 2)) & np.isfinite(centre).all(axis=1)
-    if not finite.any():
-        raise ValueError(f"no training frame of {len(rows)} has finite ground truth and centre: "
-                         "the mean pose is undefined")
-    return (joints[finite].astype(np.float64) - centre[finite, None, :]).mean(axis=0)
-
-
-def place_mean_pose(mean_Jx3: np.ndarray, centre_Nx3: np.ndarray) -> np.ndarray:
-    """The stream ``mean_pose`` ``(N, J, 3)`` float32, world metres: the mean pose at each frame's
-    volume centre."""
-    return (np.asarray(centre_Nx3, np.float64)[:, None, :] + mean_Jx3).astype(np.float32)
+    split_names("eval_splits", config.data.eval_splits)
 
 
 def _read_summary(path: Path) -> dict[str, Any]:
@@ -268,7 +226,7 @@ def _open_sources(config: ml_collections.ConfigDict, source_fn: SourceFn
                   ) -> dict[str, Sequence[Any]]:
     """Every split the config reads (training, then evaluation) → its source; checks that the
     training split's volumes have the size the ConvNet is built for."""
-    splits = (config.data.train_split, *_split_names("eval_splits", config.data.eval_splits))
+    splits = (config.data.train_split, *split_names("eval_splits", config.data.eval_splits))
     sources = {s: source_fn(s) for s in dict.fromkeys(splits)}
     volume_shape = np.shape(sources[config.data.train_split][0]["volume"])
     expected = (config.pvh.model.volume_size,) * 3
@@ -301,7 +259,7 @@ def runnable_stages(selected: Sequence[Stage], with_imu: bool) -> tuple[Stage, .
 
 
 class _Pipeline:
-    """The splits of one workdir, their frame caches, the tasks, and every stream's estimates."""
+    """One workdir's run plan, records, tasks and streams, and how a run's estimates are made."""
 
     def __init__(self, config: ml_collections.ConfigDict, workdir: Path,
                  sources: Mapping[str, Sequence[Any]],
@@ -310,48 +268,23 @@ class _Pipeline:
         self.workdir = workdir
         self.mesh = make_mesh()
         self.workers = config.data.worker_count
-        self.train_split = config.data.train_split
-        self.eval_splits = _split_names("eval_splits", config.data.eval_splits)
-        self.splits = tuple(sources)
-        self.sources = dict(sources)
-        self.frames = {s: tcinput.FrameArrays(workdir / "cache" / s) for s in self.splits}
-
-        def cache_splits() -> None:
-            for split in self.splits:
-                tcinput.cache_frames(self.sources[split], self.frames[split],
-                                     batch_size=config.data.cache_batch_size,
-                                     worker_count=self.workers)
-
-        distributed.on_primary("cache_frames", cache_splits)
-        train = self.frames[self.train_split]
-        self.with_imu = train.has(tcinput.IMU_KEYS[0])
-        # The runs this data can train (a dataset without IMUs: the vision stages alone).
-        self.stages = tuple(s for s in STAGES if self.with_imu or not needs_imu(s))
         data = config.data
-        self.held_out = folds.validation_mask(train.index(), train["num_frames"][:],
-                                              data.val_rule, data.val_takes, data.val_fraction)
-        self.train_rows = np.flatnonzero(~self.held_out)
-        self.val_rows = np.flatnonzero(self.held_out)
-        self.num_folds = data.folds
-        self.fold_id = folds.fold_ids(train.index(), self.held_out, data.folds)
+        frames = cache_splits(workdir / "cache", sources, batch_size=data.cache_batch_size,
+                              worker_count=self.workers, what="cache_frames")
+        train = frames[data.train_split]
+        self.with_imu = train.has(tcinput.IMU_KEYS[0])
+        self.plan = RunPlan.from_config(config, train.index(), train["num_frames"][:],
+                                        self.with_imu)
+        # The crops dataset (Tri-CPM's input): its frames cached apart.
+        crop_frames = cache_splits(workdir / "cache" / "crops", dict(crop_sources or {}),
+                                   batch_size=data.cache_batch_size, worker_count=self.workers,
+                                   what="cache_crops")
+        self.feed = Feed(sources, frames, self.plan.train_split, self.plan.held_out,
+                         crop_sources, crop_frames, config.cpm.dataset)
+        self.store = StreamStore(workdir, frames, self.plan, config.imu.placement,
+                                 config.imu.spine, self.predict)
         self.num_joints = train["joints"].shape[1]
         self._tasks: dict[str, Task] = {}
-        self._streams: dict[Stream, PerSplit] = {}
-        # The crops dataset (Tri-CPM's input): its frames cached apart, and each split's rows
-        # matched to them by (subject, take, frame), −1 where it has none.
-        self.crop_sources = dict(crop_sources or {})
-        crop_frames = {s: tcinput.FrameArrays(workdir / "cache" / "crops" / s)
-                       for s in self.crop_sources}
-
-        def cache_crops() -> None:
-            for split, source in self.crop_sources.items():
-                tcinput.cache_frames(source, crop_frames[split],
-                                     batch_size=config.data.cache_batch_size,
-                                     worker_count=self.workers)
-
-        distributed.on_primary("cache_crops", cache_crops)
-        self.crop_rows = {s: tcinput.matching_rows(self.frames[s].index(), crop_frames[s].index())
-                          for s in self.crop_sources}
 
     def task(self, stage: Stage) -> Task:
         """``stage``'s task for this data's joints (made once: the CPM's only when asked for)."""
@@ -359,238 +292,94 @@ class _Pipeline:
             self._tasks[stage.name] = stage.task(self.config, self.num_joints)
         return self._tasks[stage.name]
 
-    def windows(self, split: str, look_back: int) -> np.ndarray:
-        """Look-back rows; in the training split held-out frames never look back into training."""
-        segments = self.held_out if split == self.train_split else None
-        return tcinput.window_rows(self.frames[split].index(), look_back, segments)
+    def records(self, stage: Stage, split: str, arrays: Sequence[tcinput.NpyArray],
+                rows: np.ndarray | None = None, training: bool = False) -> Sequence[Any]:
+        """``stage``'s records on ``split`` for the frames ``rows`` (all when None), ``arrays``
+        the streams it reads there (tcjax.training.records.Source.records)."""
+        return stage.source.records(self.feed, split, rows,
+                                    look_back=stage.look_back(self.config), arrays=arrays,
+                                    training=training)
 
-    def stream(self, stream: Stream) -> PerSplit:
-        """Per-frame world estimates ``(N, J, 3)`` of ``stream`` on every split, cached.
-
-        ``imu`` is the FK solve, ``mean_pose`` the training frames' mean pose; the others come
-        from the best checkpoints of the runs that write them, which must have been trained:
-        out-of-fold on the training split's training takes when the stage is cross-fitted.
-        """
-        if stream not in self._streams:
-            if stream is Stream.IMU:
-                self._streams[stream] = self._imu_stream()
-            elif stream is Stream.MEAN_POSE:
-                self._streams[stream] = self._mean_pose_stream()
+    def predict(self, run: Run, rows: Mapping[str, np.ndarray | None],
+                inputs: Sequence[PerSplit], views: Collection[str]) -> dict[str, Estimate]:
+        """``run``'s best checkpoint's estimates, world metres, on each split of ``rows``: of
+        the rows given (None: all) that have a record, NaN in the others; with the views on the
+        splits ``views`` names (tcjax.training.stream_store.Predict)."""
+        stage = run.stage
+        task = self.task(stage)
+        trainer, state, _ = load_state(task, run.directory(self.workdir), self.mesh)
+        batch_size = self.config[stage.section].train.eval_batch_size
+        made = {}
+        for split, chosen in rows.items():
+            centre = self.feed.frames[split]["centre"][:]
+            chosen = np.arange(len(centre)) if chosen is None else chosen
+            chosen = chosen[stage.source.has_record(self.feed, split)[chosen]]
+            source = self.records(stage, split, [arrays[split] for arrays in inputs], chosen)
+            seen = None
+            if split in views:
+                pred, seen = tricpm_views.predict_views(
+                    trainer, state, source, a=task.key.a, b=task.key.b, batch_size=batch_size,
+                    worker_count=self.workers)
+                first = self.feed.crops(split)[int(self.feed.crop_rows[split][chosen[0]])]
+                seen |= {"row": chosen.astype(np.int64),
+                         "camera_numbers": np.asarray(protocol.camera_numbers(first), np.int32),
+                         "a": np.float32(task.key.a), "b": np.float32(task.key.b)}
             else:
-                self._streams[stream] = self._trained_stream(WRITERS[stream])
-        return self._streams[stream]
-
-    def read_later(self, stage: Stage) -> bool:
-        """Whether a training input reads ``stage``'s stream: a later stage's, or the IMU
-        stream's when it is placed on vision."""
-        read = {r for s in self.stages for r in s.reads}
-        if self.with_imu and self.config.imu.placement == "vision":
-            read.add(Stream.PVH)
-        return stage.writes in read
-
-    def cross_fitted(self, stage: Stage) -> bool:
-        """Whether ``stage`` has fold runs: cross-fitting is on and its stream is read later."""
-        return self.num_folds > 0 and self.read_later(stage)
-
-    def prerequisites(self, selected: Sequence[Stage]) -> dict[str, set[str]]:
-        """Per selected stage, the selected stages whose runs must all be trained before its
-        runs start (tcjax.training.concurrent_runs): those writing the streams it reads, and ``pvh``
-        for
-        a stage reading the IMU stream when that is placed on vision."""
-        reads = {}
-        for stage in selected:
-            streams = set(stage.reads)
-            if Stream.IMU in streams and self.config.imu.placement == "vision":
-                streams.add(Stream.PVH)
-            reads[stage.name] = streams
-        writers = {stage.writes: stage.name for stage in selected}
-        return concurrent_runs.prerequisites(reads, writers)
-
-    def runs(self, stage: Stage) -> tuple[Run, ...]:
-        """``stage``'s runs in training order: its fold runs, then the run on all takes."""
-        fold_runs = tuple(Run(stage, k) for k in range(self.num_folds))
-        return (*(fold_runs if self.cross_fitted(stage) else ()), Run(stage))
-
-    def estimate_rows(self, run: Run) -> dict[str, np.ndarray | None]:
-        """The rows ``run``'s estimates are made for, per split (None: all): a fold run its
-        fold's training takes; the full run every evaluation split and, when a later input
-        reads its stream, the training split (only its validation takes if cross-fitted)."""
-        if run.fold is not None:
-            return {self.train_split: np.flatnonzero(self.fold_id == run.fold)}
-        rows: dict[str, np.ndarray | None] = {s: None for s in self.eval_splits}
-        if self.read_later(run.stage) and self.train_split not in rows:
-            rows[self.train_split] = self.val_rows if self.cross_fitted(run.stage) else None
-        return rows
-
-    def run_estimates(self, run: Run) -> dict[str, tcinput.NpyArray]:
-        """``run``'s estimates on the rows of :meth:`estimate_rows` (made once, then read)."""
-        inputs = [self.stream(read) for read in run.stage.reads]
-        return self._estimates(run, inputs, self.estimate_rows(run))
-
-    def _trained_stream(self, stage: Stage) -> PerSplit:
-        """The stream on the evaluation splits and, when a later input reads it, the training
-        split: the full run's predictions, out-of-fold on the training takes if cross-fitted
-        (else in-sample there)."""
-        streams = self.run_estimates(Run(stage))
-        if not self.cross_fitted(stage):
-            return streams
-        train = self.train_split
-        out_of_fold = np.array(streams[train][:])
-        for k in range(self.num_folds):
-            fold_rows = np.flatnonzero(self.fold_id == k)
-            out_of_fold[fold_rows] = self.run_estimates(Run(stage, k))[train][fold_rows]
-        return {**streams, train: out_of_fold}
-
-    def _imu_stream(self) -> PerSplit:
-        """The FK solve at the volume centre (cached in the frame cache per placement), or,
-        for ``vision``, moved onto the ``pvh`` stream (tcjax.streams.imu.place_on_vision)."""
-        placement, spine = self.config.imu.placement, self.config.imu.spine
-        at_centre = "joint_mean" if placement == "vision" else placement
-        key = f"imu_at_{at_centre}" + ("" if spine == "fixed" else f"_spine_{spine}")
-
-        def solve() -> None:
-            for split in self.splits:
-                if not self.frames[split].has(key):
-                    self.frames[split].put(key, imu.imu_estimates(
-                        self.frames[split], placement=at_centre, spine=spine))
-
-        distributed.on_primary("imu_estimates", solve)
-        streams = {s: self.frames[s][key] for s in self.splits}
-        if placement != "vision":
-            return streams
-        vision = self.stream(Stream.PVH)
-        return {s: imu.place_on_vision(streams[s][:], vision[s][:]) for s in self.splits}
-
-    def _mean_pose_stream(self) -> dict[str, np.ndarray]:
-        """The mean pose over the training rows (never validation or evaluation frames), written
-        to ``<workdir>/mean_pose.npy``, placed at each frame's centre on every split."""
-        train = self.frames[self.train_split]
-        mean = training_mean_pose(train["joints"][:], train["centre"][:], self.train_rows)
-        distributed.on_primary("mean_pose", lambda: files.write_npy(
-            self.workdir / MEAN_POSE_FILE, mean.astype(np.float32)))
-        return {s: place_mean_pose(mean, self.frames[s]["centre"][:]) for s in self.splits}
-
-    def _crop_source(self, split: str) -> Sequence[Any]:
-        if split not in self.crop_sources:
-            raise FileNotFoundError(
-                f"split {split}: no crops dataset was opened, and the Tri-CPM runs read it "
-                f"({self.config.cpm.dataset}); select them (--stages=...,tricpm) to open it")
-        return self.crop_sources[split]
-
-    def has_crops(self, split: str) -> np.ndarray:
-        """Bool ``(N,)``: the rows of ``split`` whose frame the crops dataset holds."""
-        self._crop_source(split)
-        return self.crop_rows[split] >= 0
-
-    def _records(self, stage: Stage, split: str, arrays: Sequence[tcinput.NpyArray],
-                 rows: np.ndarray | None = None, training: bool = False) -> Sequence[Any]:
-        """``stage``'s input records on ``split``: for the frames ``rows`` (all when None), the
-        frame's volume, the look-back window of the ``arrays`` it reads, or, for the CPM, the
-        frame's views in the crops dataset (one record per view when ``training``)."""
-        if stage.source == "crops":
-            crops = self._crop_source(split)
-            matched = self.crop_rows[split] if rows is None else self.crop_rows[split][rows]
-            if training:
-                return tcinput.CropViewSource(crops, matched, len(crops[0]["crops"]))
-            return tcinput.CropFrameSource(crops, matched)
-        if not stage.reads:
-            source = self.sources[split]
-            return source if rows is None else tcinput.SubsetSource(source, rows)
-        windows = self.windows(split, stage.look_back(self.config))
-        return tcinput.WindowSource(self.frames[split], arrays,
-                                    windows if rows is None else windows[rows])
-
-    @staticmethod
-    def _operations(stage: Stage) -> tuple[Any, ...]:
-        return (tcinput.VolumeRecord(),) if not stage.reads and stage.source == "volume" else ()
-
-    def _estimates(self, run: Run, inputs: Sequence[PerSplit],
-                   rows: Mapping[str, np.ndarray | None]) -> dict[str, tcinput.NpyArray]:
-        """``run``'s best checkpoint's predictions, world metres, on each split of ``rows``: of
-        the rows given (None: all; NaN in the others), cached in the run's directory."""
-        stage, directory = run.stage, run.directory(self.workdir)
-        step = best_step(directory)
-        if step is None:
-            raise FileNotFoundError(f"{run.name}: no checkpoint in {directory}; run that "
-                                    "stage first (--stages)")
-        paths = {s: _estimates_path(directory, s, step) for s in rows}
-        exists = distributed.primary_says([p.exists() for p in paths.values()])
-        missing = [s for s, there in zip(paths, exists, strict=True) if not there]
-        if missing:
-            trainer, state, _ = load_state(self.task(stage), directory, self.mesh)
-            batch_size = self.config[stage.section].train.eval_batch_size
-            for split in missing:
-                centre = self.frames[split]["centre"][:]
-                chosen = np.arange(len(centre)) if rows[split] is None else rows[split]
-                if stage.source == "crops":  # frames the crops dataset lacks stay NaN
-                    chosen = chosen[self.has_crops(split)[chosen]]
-                source = self._records(stage, split, [arrays[split] for arrays in inputs],
-                                       chosen)
-                pred, _ = trainer.predict_source(state, source, self._operations(stage),
-                                                 batch_size=batch_size, worker_count=self.workers)
-                world = np.full((len(centre), self.num_joints, 3), np.nan, np.float32)
-                world[chosen] = pred + centre[chosen, None, :]
-
-                def write(split=split, world=world) -> None:
-                    files.write_npy(paths[split], world)
-                    for stale in paths[split].parent.glob(f"{split}.step*.npy"):
-                        if stale != paths[split]:
-                            stale.unlink()
-
-                distributed.on_primary(f"{run.name} estimates", write)
-        return {s: tcinput.NpyArray(p) for s, p in paths.items()}
+                pred, _ = trainer.predict_source(state, source, stage.source.operations,
+                                                 batch_size=batch_size,
+                                                 worker_count=self.workers)
+            world = np.full((len(centre), self.num_joints, 3), np.nan, np.float32)
+            world[chosen] = pred + centre[chosen, None, :]
+            made[split] = Estimate(world, seen)
+        return made
 
     def train_config(self, run: Run) -> ml_collections.ConfigDict:
         """``run``'s loop settings: its stage's, with a fold run's steps by ``data.fold_steps``."""
-        train = self.config[run.stage.section].train
-        if run.fold is None:
-            return train
-        out = ml_collections.ConfigDict(train.to_dict())
-        out.num_steps = folds.fold_num_steps(train.num_steps, self.num_folds,
-                                             self.config.data.fold_steps)
-        return out
+        return self.plan.train_config(run, self.config[run.stage.section].train)
 
     def data(self, run: Run) -> Data:
-        """One run's training and validation records: rows of the training split whose window,
-        streams and ground truth are all finite (a lost IMU frame is left out, never patched);
-        a fold run trains without its fold's takes. Every run validates on the validation
-        rows."""
-        stage, split, frames = run.stage, self.train_split, self.frames[self.train_split]
-        arrays = [self.stream(read)[split] for read in stage.reads]
-        windows = self.windows(split, stage.look_back(self.config))
+        """One run's training and validation records: rows of the training split that have a
+        record and whose window, streams and ground truth are all finite (a lost IMU frame is
+        left out, never patched); a fold run trains without its fold's takes. Every run
+        validates on the validation rows."""
+        stage, split = run.stage, self.plan.train_split
+        frames = self.feed.frames[split]
+        arrays = [self.store.stream(read)[split] for read in stage.reads]
+        windows = self.feed.windows(split, stage.look_back(self.config))
         keep = tcinput.finite_rows(windows, frames["joints"], *arrays)
-        if stage.source == "crops":
-            keep = np.intersect1d(keep, np.flatnonzero(self.has_crops(split)))
-        trained = self.train_rows
-        if run.fold is not None:
-            trained = trained[self.fold_id[trained] != run.fold]
-        train, val = (np.intersect1d(rows, keep) for rows in (trained, self.val_rows))
-        return Data(self._records(stage, split, arrays, train, training=True),
-                    self._records(stage, split, arrays, val),
-                    self._operations(stage), self.workers)
+        keep = keep[stage.source.has_record(self.feed, split)[keep]]
+        train, val = (np.intersect1d(rows, keep)
+                      for rows in (self.plan.trained_rows(run), self.plan.val_rows))
+        return Data(self.records(stage, split, arrays, train, training=True),
+                    self.records(stage, split, arrays, val),
+                    stage.source.operations, self.workers)
 
     def write_predictions(self) -> list[Path]:
         """``predictions/<split>.npz`` for each evaluation split: index, ground truth, ``imu``
         (when the data has IMUs; placed on vision: once ``pvh`` is trained), every stream whose
         run has been trained, ``average`` (the mean of the two TSP streams), ``mean_pose``,
         ``cameras`` (C,) the camera numbers of the split's examples, and ``action`` when the
-        examples have one (Human3.6M)."""
-        trained = [stage.writes for stage in self.stages
-                   if best_step(self.workdir / stage.name) is not None]
+        examples have one (Human3.6M); and, beside it, ``<split>.<stream>_views.npz`` for each
+        trained stream whose run keeps views (docs/conventions.md, "Training outputs").
+        Returns the paths written, in that order."""
+        trained = [stage for stage in self.plan.stages
+                   if best_step(Run(stage).directory(self.workdir)) is not None]
+        streams = [stage.writes for stage in trained]
         needs_vision = self.config.imu.placement == "vision"
-        imu_ready = self.with_imu and (not needs_vision or Stream.PVH in trained)
-        available = [*([Stream.IMU] if imu_ready else []), *trained]
+        imu_ready = self.with_imu and (not needs_vision or Stream.PVH in streams)
+        available = [*([Stream.IMU] if imu_ready else []), *streams]
         written = []
-        for split in self.eval_splits:
-            frames = self.frames[split]
-            arrays = {k: frames[k][:] for k in ("subject", "sequence", "frame", "joints", "centre")}
-            arrays |= {str(stream): self.stream(stream)[split][:] for stream in available}
+        for split in self.plan.eval_splits:
+            frames = self.feed.frames[split]
+            index = {k: frames[k][:] for k in ("subject", "sequence", "frame")}
+            arrays = index | {k: frames[k][:] for k in ("joints", "centre")}
+            arrays |= {str(stream): self.store.stream(stream)[split][:] for stream in available}
             if Stream.PVH_TSP in arrays and Stream.IMU_TSP in arrays:
                 arrays["average"] = np.asarray(
                     models.average_fusion(arrays[Stream.PVH_TSP], arrays[Stream.IMU_TSP]))
-            arrays[str(Stream.MEAN_POSE)] = self.stream(Stream.MEAN_POSE)[split][:]
+            arrays[str(Stream.MEAN_POSE)] = self.store.stream(Stream.MEAN_POSE)[split][:]
             # The views the vision stream saw on this split (a camera protocol tests on others).
-            arrays["cameras"] = np.asarray(protocol.camera_numbers(self.sources[split][0]),
+            arrays["cameras"] = np.asarray(protocol.camera_numbers(self.feed.sources[split][0]),
                                            np.int32)
             if frames.has("action"):
                 arrays["action"] = frames["action"][:]
@@ -598,7 +387,25 @@ class _Pipeline:
             distributed.on_primary("predictions",
                                    lambda path=path, arrays=arrays: files.write_npz(path, **arrays))
             written.append(path)
+            for stage in trained:
+                if self.store.keeps_views(Run(stage), split):
+                    written.append(self._write_views(Run(stage), split, index))
         return written
+
+    def _write_views(self, run: Run, split: str, index: Mapping[str, np.ndarray]) -> Path:
+        """``predictions/<split>.<stream>_views.npz``: ``run``'s views of ``split``, each frame
+        named by its ``subject``, ``sequence`` and ``frame`` besides its ``row``."""
+        made = self.store.views(run, split)
+        path = self.workdir / "predictions" / f"{split}.{run.stage.writes}{VIEWS_SUFFIX}"
+
+        def write() -> None:
+            with np.load(made, allow_pickle=False) as npz:
+                views = {k: npz[k] for k in npz.files}
+            named = {k: index[k][views["row"]] for k in ("subject", "sequence", "frame")}
+            files.write_npz(path, **named, **views)
+
+        distributed.on_primary("views", write)
+        return path
 
 
 def _start_pipeline(config: ml_collections.ConfigDict, workdir: Path,
@@ -642,7 +449,7 @@ def _open_pipeline(config: ml_collections.ConfigDict, workdir: Path, source_fn: 
     selected = runnable_stages(parse_stages(config.stages),
                                tcinput.has_imu(sources[config.data.train_split][0]))
     crop_sources = ({s: crops_source_fn(s) for s in sources}
-                    if any(stage.source == "crops" for stage in selected) else None)
+                    if any(stage.source.needs_crops for stage in selected) else None)
     if not record_fingerprint:  # a run's own process: the parent has checked it
         return _Pipeline(config, workdir, sources, crop_sources), selected
     return _start_pipeline(config, workdir, sources, crop_sources), selected
@@ -674,11 +481,11 @@ def fit_run_in_process(payload: RunPayload) -> None:
     the workdir."""
     pipe, selected = _open_pipeline(payload.config, payload.workdir, payload.source_fn,
                                     payload.crops_source_fn, record_fingerprint=False)
-    runs = {run.name: run for stage in selected for run in pipe.runs(stage)}
+    runs = {run.name: run for run in pipe.plan.runs_of(selected)}
     run = runs[payload.run_name]
     _fit_run(pipe, run)
     # Here, beside the other runs, rather than in the parent when a later run asks for them.
-    pipe.run_estimates(run)
+    pipe.store.run_estimates(run)
 
 
 def _check_jobs(jobs: int, source_fn: SourceFn, crops_source_fn: SourceFn) -> None:
@@ -719,7 +526,8 @@ def train_and_evaluate(
     the config, the dataset and the workdir's fingerprint have been checked (ValueError, or
     FileNotFoundError for a dataset that is not built). Returns (and writes to
     ``summary.json``) each run's best step and validation MPJPE (mm), and ``val_mpjpe_mm`` of
-    the last run; writes the evaluation splits' predictions under ``predictions/``.
+    the last run; writes the evaluation splits' predictions under ``predictions/`` (and, with
+    the Tri-CPM runs, the CPM's per-view detections beside them).
     """
     workdir = Path(workdir)
     check_config(config)
@@ -730,7 +538,7 @@ def train_and_evaluate(
     pipe, selected = _open_pipeline(config, workdir, source_fn, crops_source_fn)
     summary_path = workdir / "summary.json"
     summary = _read_summary(summary_path)
-    runs = [run for stage in selected for run in pipe.runs(stage)]
+    runs = pipe.plan.runs_of(selected)
 
     def save_summary() -> None:
         distributed.on_primary("summary", lambda: files.write_text(
@@ -746,8 +554,9 @@ def train_and_evaluate(
             record(run, _fit_run(pipe, run))
     else:
         concurrent_runs.train_concurrently(
-            runs, stage_of=lambda run: run.stage.name, needs=pipe.prerequisites(selected),
+            runs, stage_of=lambda run: run.stage.name, needs=pipe.plan.prerequisites(selected),
             steps_of=lambda run: pipe.train_config(run).num_steps, prepare=pipe.data,
+            target=fit_run_in_process,
             payload=lambda run: RunPayload(config, workdir, run.name, source_fn,
                                            crops_source_fn),
             finished=lambda run: record(run, run_result(run.directory(workdir))),

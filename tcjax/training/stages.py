@@ -16,11 +16,12 @@ Streams are per-frame joint estimates ``(N, J, 3)`` in world metres:
            paper fuses PVH-TSP only).
 
 :data:`STAGES` lists the training runs in training order; each reads streams (none: the
-dataset's examples, ``source``: volumes, or the ``crops`` config's per-view crops) and writes
-one. ``section`` names the run's config section; ``selector`` the name that ``config.stages``
-selects it by: ``pvh``, ``lstm`` (both of the paper's LSTMs), ``fusion``, and ``tricpm`` (the
-CPM, its LSTM and its fusion). Networks regress joints relative to the frame's volume centre
-(see tcjax.data.input).
+dataset's examples) and writes one. Its ``source`` (tcjax.training.records.Source) says what
+one of its records is: a frame's ``volume``, the look-back ``windows`` of the streams it reads,
+or the ``crops`` config's per-view crops of the frame. ``section`` names the run's config
+section; ``selector`` the name that ``config.stages`` selects it by: ``pvh``, ``lstm`` (both of
+the paper's LSTMs), ``fusion``, and ``tricpm`` (the CPM, its LSTM and its fusion). Networks
+regress joints relative to the frame's volume centre (see tcjax.data.input).
 """
 
 from __future__ import annotations
@@ -37,7 +38,9 @@ from flax import nnx
 
 from tcjax import models
 from tcjax.geometry.rotations import vertical_rotation
-from tcjax.streams import heatmaps, pvh, tricpm
+from tcjax.streams import heatmaps, pvh
+from tcjax.training import tricpm_views
+from tcjax.training.records import Source
 from tcjax.training.trainer import Batch, PredictFn, Task
 
 
@@ -211,7 +214,8 @@ def cpm_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "c
     rejection (``a``, ``b``; tcjax.streams.triangulation), giving joints ``(B, J, 3)`` relative to
     the centre, as every other task's: so validation picks the checkpoint by 3-D MPJPE, and its
     estimates feed the pipeline as any stream's. A joint fewer than two views agree on is put
-    at the volume centre (its error counts in full).
+    at the volume centre (its error counts in full). The pass is
+    ``tcjax.training.tricpm_views.triangulated_views``, whose views ``infer`` leaves out.
     """
     key = _key("cpm", section, num_joints, sigma_px=float(section.sigma_px),
                a=float(section.a), b=float(section.b))
@@ -229,10 +233,7 @@ def cpm_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "c
 
     def infer(model, batch, dropout_key):
         del dropout_key
-        found = tricpm.detect(model, batch["crops"], batch["boxes"])
-        points = tricpm.triangulate_frames(tricpm.cameras_of_batch(batch), found,
-                                           key.a, key.b).points
-        return tricpm.joints_from_views(points, batch["centre"])
+        return tricpm_views.triangulated_views(model, batch, key.a, key.b)["joints"]
 
     return dataclasses.replace(_task(name, key, models.CPM, predict), loss=loss, infer=infer)
 
@@ -250,9 +251,10 @@ def _lstm_look_back(config: ml_collections.ConfigDict) -> int:
 @dataclasses.dataclass(frozen=True)
 class Stage:
     """One training run: its directory ``name``, its config ``section``, the streams it
-    ``reads`` (none: the dataset's examples, of kind ``source``), the stream it ``writes``, its
-    task builder ``make_task(config[section], J, name)``, its window length
-    ``look_back(config)`` and the name ``config.stages`` selects it by (default: its section).
+    ``reads`` (none: the dataset's examples), the stream it ``writes``, its task builder
+    ``make_task(config[section], J, name)``, its window length ``look_back(config)``, what its
+    records are (``source``: ``WINDOWS`` exactly when it reads streams) and the name
+    ``config.stages`` selects it by (default: its section).
     """
 
     name: str
@@ -261,29 +263,35 @@ class Stage:
     writes: Stream
     make_task: Callable[[ml_collections.ConfigDict, int, str], Task]
     look_back: Callable[[ml_collections.ConfigDict], int]
-    source: str = "volume"
+    source: Source
     selector: str = ""
 
     def __post_init__(self):
         if not self.selector:
             object.__setattr__(self, "selector", self.section)
+        if (self.source is Source.WINDOWS) != bool(self.reads):
+            raise ValueError(f"stage {self.name}: source {self.source!r} with reads "
+                             f"{self.reads}: a stage reads streams exactly when its records "
+                             f"are their windows ({Source.WINDOWS!r})")
 
     def task(self, config: ml_collections.ConfigDict, num_joints: int) -> Task:
         return self.make_task(config[self.section], num_joints, self.name)
 
 
 STAGES: tuple[Stage, ...] = (
-    Stage("pvh", "pvh", (), Stream.PVH, pvh_task, _one_frame),
-    Stage("lstm_pvh", "lstm", (Stream.PVH,), Stream.PVH_TSP, lstm_task, _lstm_look_back),
-    Stage("lstm_imu", "lstm", (Stream.IMU,), Stream.IMU_TSP, lstm_task, _lstm_look_back),
+    Stage("pvh", "pvh", (), Stream.PVH, pvh_task, _one_frame, Source.VOLUME),
+    Stage("lstm_pvh", "lstm", (Stream.PVH,), Stream.PVH_TSP, lstm_task, _lstm_look_back,
+          Source.WINDOWS),
+    Stage("lstm_imu", "lstm", (Stream.IMU,), Stream.IMU_TSP, lstm_task, _lstm_look_back,
+          Source.WINDOWS),
     Stage("fusion", "fusion", (Stream.PVH_TSP, Stream.IMU_TSP), Stream.FUSED, fusion_task,
-          _one_frame),
-    Stage("cpm", "cpm", (), Stream.TRI_CPM, cpm_task, _one_frame, source="crops",
+          _one_frame, Source.WINDOWS),
+    Stage("cpm", "cpm", (), Stream.TRI_CPM, cpm_task, _one_frame, Source.CROPS,
           selector="tricpm"),
     Stage("lstm_tricpm", "lstm", (Stream.TRI_CPM,), Stream.TRI_CPM_TSP, lstm_task,
-          _lstm_look_back, selector="tricpm"),
+          _lstm_look_back, Source.WINDOWS, selector="tricpm"),
     Stage("fusion_tricpm", "fusion", (Stream.TRI_CPM_TSP, Stream.IMU_TSP), Stream.FUSED_TRICPM,
-          fusion_task, _one_frame, selector="tricpm"),
+          fusion_task, _one_frame, Source.WINDOWS, selector="tricpm"),
 )
 """The training runs in training order; a run's position is the number its keys fold in (the
 Tri-CPM runs come last, so adding them changed no other run's keys)."""
