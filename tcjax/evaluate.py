@@ -4,7 +4,9 @@
         [--config=experiments/demo.py] [--data_dir=data/tfds] [--nopictures] \
         [--bootstrap_resamples=2000] [--bootstrap_seed=0] [--split=pvh_cams2468/test]
 
-Loads the test predictions that ``tcjax.training.pipeline`` writes and scores them
+Reads only files: the test predictions that ``tcjax.training.pipeline`` writes (and, for the
+Tri-CPM pictures, the CPM's per-view detections it writes beside them), the dataset's examples
+and the capture's videos for pictures. It scores the predictions
 (``tcjax.evaluation.scoring``: which files, which frames, which subjects are seen), writes the
 tables (``tcjax.evaluation.tables``) and draws the pictures (``tcjax.evaluation.figures``). Only the
 scorer reads the ground truth; the frames shown in pictures are chosen by frame number.
@@ -32,7 +34,8 @@ Writes into ``--out`` (default ``results/<workdir name>``):
                                        tfds dataset)
   tri_cpm_rejection.png                Tri-CPM's re-projection errors against the paper's
                                        sigmoid weight over the pictured test take (needs the
-                                       trained CPM, --config and the crops dataset)
+                                       Tri-CPM runs trained: the CPM's detections in
+                                       ``predictions/<split>.tri_cpm_views.npz``)
   tri_cpm_views.png                    one frame's CPM detections on its views, kept ones
                                        green, rejected ones red (needs --capture too)
 A picture this run could not make (no capture, no dataset) is removed if an earlier run left one,
@@ -48,22 +51,18 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 from absl import app, flags
-from flax import nnx
 from ml_collections import config_flags
 
 from tcjax.data import protocol, protocol_h36m
-from tcjax.data.input import CropFrameSource, open_source
+from tcjax.data.input import open_source
 from tcjax.data.protocol import SEEN_SUBJECTS
-from tcjax.evaluation import figures, scoring, table2, tables
+from tcjax.evaluation import figures, scoring, table2, tables, tricpm_views
 from tcjax.evaluation.scoring import Predictions, Scores
 from tcjax.evaluation.tables import STREAM_NAMES
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry.cameras import Camera, num_cameras, scale_image
-from tcjax.streams import tricpm
-from tcjax.training import stages, trainer
 from tcjax.util import files
 
 logger = logging.getLogger("tcjax.evaluate")  # not "__main__" under python -m
@@ -191,10 +190,36 @@ def capture_frames(
 
     ``cameras``: the stacked cameras as the dataset's examples carry them
     (``protocol.cameras_from_example``), and ``camera_numbers`` their numbers in the capture
-    (``protocol.camera_numbers``; default 1..C). The dataset cut every stream to
-    ``num_frames`` at its start or its end (``tc.align_streams``); which one is found by matching
-    the capture's ground truth to ``truth_FxJx3`` (metres), which also catches a capture that is
-    not the one the dataset was built from.
+    (``protocol.camera_numbers``; default 1..C). The frames are :func:`capture_images`'.
+    """
+    numbers_C = (list(range(1, num_cameras(cameras) + 1)) if camera_numbers is None
+                 else [int(k) for k in camera_numbers])
+    if len(numbers_C) != num_cameras(cameras):
+        raise ValueError(f"camera_numbers: expected {num_cameras(cameras)} numbers, one per "
+                         f"camera, got {numbers_C}")
+    got = capture_images(capture_root, subject, sequence, frames_F, truth_FxJx3, num_frames,
+                         numbers_C, num_shown)
+    if got is None:
+        return None
+    images_FxCxHxWx3, numbers = got
+    shown = figures.camera_at(cameras, np.array([numbers_C.index(k) for k in numbers]))
+    return (images_FxCxHxWx3, _cameras_for_video(shown, *images_FxCxHxWx3.shape[2:4]),
+            numbers)
+
+
+def capture_images(
+    capture_root: Path, subject: int, sequence: str, frames_F: np.ndarray,
+    truth_FxJx3: np.ndarray, num_frames: int, camera_numbers: Sequence[int],
+    num_shown: int = _CAMERAS_SHOWN,
+) -> tuple[np.ndarray, list[int]] | None:
+    """Camera frames ``(F, C, H, W, 3)`` uint8 BGR of aligned ``frames_F`` of one sequence, from
+    the videos of the first ``num_shown`` of ``camera_numbers`` (1-based) that the capture has,
+    and those cameras' numbers; None (logged) when the capture lacks them.
+
+    The dataset cut every stream to ``num_frames`` at its start or its end
+    (``tc.align_streams``); which one is found by matching the capture's ground truth to
+    ``truth_FxJx3`` (metres), which also catches a capture that is not the one the dataset was
+    built from.
     """
     index = tc.index_capture(capture_root)
     try:
@@ -212,11 +237,7 @@ def capture_frames(
                        "predictions' (is --capture the capture the dataset was built from?)",
                        entry.files["gt_pos"])
         return None
-    numbers_C = (list(range(1, num_cameras(cameras) + 1)) if camera_numbers is None
-                 else [int(k) for k in camera_numbers])
-    if len(numbers_C) != num_cameras(cameras):
-        raise ValueError(f"camera_numbers: expected {num_cameras(cameras)} numbers, one per "
-                         f"camera, got {numbers_C}")
+    numbers_C = [int(k) for k in camera_numbers]
     usable = [k for k in numbers_C if k in entry.videos]
     if not usable:
         logger.warning("no camera frames drawn: %s has no video of cameras %s",
@@ -230,10 +251,7 @@ def capture_frames(
         # of a (real, 1080p, minutes long) video is ever held.
         images.append(np.stack([tc.read_video(entry.videos[k], int(f), int(f) + 1)[0]
                                 for f in frames_F + offset]))
-    images_FxCxHxWx3 = np.stack(images, axis=1)
-    shown = figures.camera_at(cameras, np.array([numbers_C.index(k) for k in numbers]))
-    return (images_FxCxHxWx3, _cameras_for_video(shown, *images_FxCxHxWx3.shape[2:4]),
-            numbers)
+    return np.stack(images, axis=1), numbers
 
 
 # --- the dataset's examples ----------------------------------------------------------------------
@@ -308,72 +326,44 @@ def _plot_volume(one: Predictions, mid: int, estimate: str, example: Mapping[str
         title=f"PVH of {label} #{int(one.frame_N[mid])}, {STREAM_NAMES[estimate]} in red")
 
 
-def tricpm_detections(workdir: Path, config: Any, crops: Source, rows: np.ndarray
-                      ) -> tuple[np.ndarray, Any]:
-    """The trained CPM's (``<workdir>/cpm``, best checkpoint) detections ``(F, C, J, 3)``
-    (full-image u, v and confidence) of the crops examples ``rows``, and their triangulation
-    (tcjax.streams.tricpm) with the config's ``cpm.a``, ``cpm.b``: one frame at a time, so memory
-    holds one frame's crops whatever their size."""
-    records = CropFrameSource(crops, rows)
-    num_joints = records[0]["targets"].shape[0]
-    task = stages.cpm_task(config.cpm, num_joints)
-    fitted, state, _ = trainer.load_state(task, workdir / "cpm", trainer.make_mesh())
-    model = nnx.merge(fitted.eval_graph, state.params, state.rest)
-
-    @jax.jit
-    def one_frame(batch):
-        found = tricpm.detect(model, batch["crops"], batch["boxes"])
-        return found, tricpm.triangulate_frames(tricpm.cameras_of_batch(batch), found,
-                                                config.cpm.a, config.cpm.b)
-
-    frames = [one_frame({k: v[None] for k, v in records[i].items()}) for i in range(len(rows))]
-    found = np.concatenate([np.asarray(f) for f, _ in frames])
-    result = jax.tree.map(lambda *parts: np.concatenate([np.asarray(p) for p in parts]),
-                          *[r for _, r in frames])
-    return found, result
-
-
-def _tricpm_pictures(one: Predictions, workdir: Path, config: Any, crops_source_fn: SourceFn,
-                     capture_root: Path | None, out_dir: Path) -> list[Path]:
-    """``tri_cpm_views.png`` (one frame's detections on its views, kept and rejected) and
-    ``tri_cpm_rejection.png`` (re-projection errors against the sigmoid weight over the shown
-    sequence) when the workdir has a trained CPM; none (logged) else."""
-    cache = workdir / "cache" / "crops" / str(one.split_N[0])
-    if not (workdir / "cpm" / "checkpoints").is_dir() or not (cache / "frame.npy").exists():
+def _tricpm_pictures(one: Predictions, workdir: Path, capture_root: Path | None,
+                     out_dir: Path) -> list[Path]:
+    """``tri_cpm_rejection.png`` (re-projection errors against the sigmoid weight over the
+    shown sequence) and ``tri_cpm_views.png`` (one frame's detections on its views, kept and
+    rejected), from the CPM's views that training wrote (tcjax.evaluation.tricpm_views); none
+    (logged when the predictions have the Tri-CPM stream) when there are none."""
+    path = tricpm_views.views_path(workdir, str(one.split_N[0]))
+    if not path.is_file():
+        if "tri_cpm" in one.streams:
+            logger.warning("no Tri-CPM picture: %s is missing (a workdir trained before it was "
+                           "written: rerun python -m tcjax.main on it to write it)", path)
         return []
+    views = tricpm_views.read_views(path)
     subject, sequence = int(one.subject_N[0]), str(one.sequence_N[0])
-    index = {(int(s), str(q).lower(), int(f)): row for row, (s, q, f) in enumerate(zip(
-        np.load(cache / "subject.npy"), np.load(cache / "sequence.npy"),
-        np.load(cache / "frame.npy"), strict=True))}
-    keys = [(subject, sequence, int(f)) for f in one.frame_N]
-    rows = np.array([index[k] for k in keys if k in index], np.int64)
-    # At most _TRICPM_FRAMES frames of the take, spread over it: a CPM of Wei et al.'s size
-    # costs about a TFLOP per frame of eight 368-px views.
+    rows = views.rows_of(subject, sequence, one.frame_N)
+    # At most _TRICPM_FRAMES frames of the take, spread over it: one scatter stays readable.
     rows = rows[_spread(len(rows), _TRICPM_FRAMES)] if len(rows) > _TRICPM_FRAMES else rows
     if not len(rows):
         logger.warning("no Tri-CPM picture: the crops dataset has no frame of S%d %s",
                        subject, sequence)
         return []
-    crops = crops_source_fn(str(one.split_N[0]))
-    found, result = tricpm_detections(workdir, config, crops, rows)
     made = [figures.plot_rejection(
-        result.reprojection_px, result.weights, config.cpm.a, config.cpm.b,
+        views.reprojection_px_FxJxC[rows], views.weights_FxJxC[rows], views.a, views.b,
         out_dir / "tri_cpm_rejection.png",
         title=f"Tri-CPM: re-projection error against the sigmoid weight, S{subject} {sequence}")]
-    mid = len(rows) // 2
-    frame = int(np.load(cache / "frame.npy")[rows[mid]])
-    example = crops[int(rows[mid])]
+    mid = int(rows[len(rows) // 2])
+    frame = int(views.frame_F[mid])
     if capture_root is not None:
         truth = one.truth_NxJx3[list(one.frame_N).index(frame)][None]
-        got = capture_frames(capture_root, subject, sequence, np.array([frame]), truth,
-                             int(one.frame_N.max()) + 1, protocol.cameras_from_example(example),
-                             protocol.camera_numbers(example), num_shown=8)
+        got = capture_images(capture_root, subject, sequence, np.array([frame]), truth,
+                             int(one.frame_N.max()) + 1, views.camera_numbers, num_shown=8)
         if got is not None:
-            images, _, numbers = got
-            views = [protocol.camera_numbers(example).index(k) for k in numbers]
-            inliers = result.inliers[mid].swapaxes(0, 1)[views]
+            images, numbers = got
+            shown = [views.camera_numbers.index(k) for k in numbers]
+            found = views.detections_FxCxJx3[mid, shown]
+            inliers = views.inliers_FxJxC[mid].swapaxes(0, 1)[shown]
             made.append(figures.draw_detections_on_frames(
-                images[0], found[mid, views, :, :2], found[mid, views, :, 2], inliers,
+                images[0], found[..., :2], found[..., 2], inliers,
                 out_dir / "tri_cpm_views.png",
                 labels_C=[f"S{subject} {sequence} #{frame} cam {k}" if i == 0 else f"cam {k}"
                           for i, k in enumerate(numbers)]))
@@ -394,13 +384,11 @@ def make_pictures(
     capture_root: Path | None = None,
     source_fn: SourceFn | None = None,
     workdir: Path | None = None,
-    config: Any = None,
-    crops_source_fn: SourceFn | None = None,
 ) -> list[Path]:
     """Writes the pictures of the module docstring for the scored frames ``preds``; returns their
     paths. A picture that cannot be made (no capture, no dataset) is logged and skipped. The
-    Tri-CPM pictures need the ``workdir`` with its trained CPM, the experiment ``config`` and
-    the crops dataset (``crops_source_fn``)."""
+    Tri-CPM pictures need the ``workdir`` whose predictions they are, with the CPM's views
+    (tcjax.evaluation.tricpm_views)."""
     paths: list[Path | None] = [figures.plot_per_joint_errors(
         preds.streams, preds.truth_NxJx3, out_dir / "per_joint_errors.png",
         title=f"Per-joint MPJPE over {len(preds)} test frames")]
@@ -419,8 +407,8 @@ def make_pictures(
         paths.append(_draw_on_camera_frames(one, estimate, capture_root, example, out_dir))
     if example is not None:
         paths.append(_plot_volume(one, mid, estimate, example, label, out_dir))
-    if None not in (workdir, config, crops_source_fn):
-        paths += _tricpm_pictures(one, workdir, config, crops_source_fn, capture_root, out_dir)
+    if workdir is not None:
+        paths += _tricpm_pictures(one, workdir, capture_root, out_dir)
     made = [p for p in paths if p is not None]
     _remove_stale_pictures(out_dir, made)
     return made
@@ -457,8 +445,6 @@ def evaluate(
     resamples: int = scoring.BOOTSTRAP_RESAMPLES,
     seed: int = scoring.BOOTSTRAP_SEED,
     split: str | None = None,
-    config: Any = None,
-    crops_source_fn: SourceFn | None = None,
 ) -> Evaluation:
     """Scores the test predictions of ``workdir`` and writes tables and pictures to ``out_dir``
     (default ``results/<workdir name>``); see the module docstring.
@@ -481,7 +467,7 @@ def evaluate(
     scores = scoring.score(scoring.load_predictions(workdir, split), resamples, seed)
     made = make_pictures(scores.frames, out,
                          None if capture_root is None else Path(capture_root),
-                         source_fn, workdir, config, crops_source_fn) if pictures else []
+                         source_fn, workdir) if pictures else []
     text = format_evaluation(scores, workdir, made, split or "test")
     written = {"extra_metrics.json": files.write_json(out / "extra_metrics.json", scores.extra),
                "claims.json": files.write_json(out / "claims.json", scores.claims),
@@ -593,9 +579,7 @@ def _evaluate_flags(flag_values: flags.FlagValues) -> int:
                           flag_values["capture"].value,
                           tfds_source_fn(name, data_dir) if draw else None, draw,
                           flag_values["bootstrap_resamples"].value,
-                          flag_values["bootstrap_seed"].value, flag_values["split"].value,
-                          config, tfds_source_fn(config.cpm.dataset, data_dir)
-                          if draw and config is not None and "cpm" in config else None)
+                          flag_values["bootstrap_seed"].value, flag_values["split"].value)
     except (FileNotFoundError, ValueError) as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 1

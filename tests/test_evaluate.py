@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import json
 import logging
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,7 +16,7 @@ import pytest
 
 from tcjax import evaluate
 from tcjax.data.protocol import camera_arrays, cameras_from_example
-from tcjax.evaluation import scoring, tables
+from tcjax.evaluation import scoring, tables, tricpm_views
 from tcjax.formats import totalcapture as tc
 from tcjax.geometry import metrics
 from tcjax.geometry.cameras import look_at, make_camera, scale_image
@@ -279,3 +282,49 @@ def test_frames_cut_at_the_start_are_found(tmp_path, caplog):
     assert images.shape == (3, 1, H, W, 3) and numbers == [2]
     np.testing.assert_array_equal(shown.R, only2.R)
     assert abs(float(np.median(images[0, 0])) - _grey(frames[0] + 2, 1)) < 4
+
+
+def test_the_evaluation_imports_nothing_of_training_or_models():
+    """It reads files only: no module of tcjax.training or tcjax.models comes with it."""
+    code = ("import importlib, pkgutil, sys\n"
+            "import tcjax.evaluate, tcjax.evaluation\n"
+            "for m in pkgutil.iter_modules(tcjax.evaluation.__path__):\n"
+            "    importlib.import_module(f'tcjax.evaluation.{m.name}')\n"
+            "print(sorted(m for m in sys.modules\n"
+            "             if m.startswith(('tcjax.training', 'tcjax.models'))))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=False, cwd=Path(__file__).resolve().parents[1])
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"
+
+
+def test_tricpm_views_that_are_not_the_documented_file_are_named(tmp_path, caplog):
+    path = tricpm_views.views_path(tmp_path, "test")
+    path.parent.mkdir(parents=True)
+    F, C, J = 3, 2, 21
+    arrays = {"subject": np.full(F, 4), "sequence": np.array(["walking2"] * F),
+              "frame": np.arange(F), "row": np.arange(F),
+              "detections": np.zeros((F, C, J, 3), np.float32),
+              "inliers": np.zeros((F, J, C), bool),
+              "reprojection_px": np.zeros((F, J, C), np.float32),
+              "weights": np.zeros((F, J, C), np.float32),
+              "camera_numbers": np.array([1, 2], np.int32), "a": np.float32(0.5),
+              "b": np.float32(-5.0)}
+    np.savez(path, **arrays)
+    views = tricpm_views.read_views(path)
+    assert views.rows_of(4, "Walking2", [2, 7, 0]).tolist() == [2, 0]
+    np.savez(path, **(arrays | {"weights": np.zeros((F, C, J), np.float32)}))
+    with pytest.raises(ValueError, match=r"test.tri_cpm_views.npz: weights: expected shape "
+                                         r"\(3, 21, 2\)"):
+        tricpm_views.read_views(path)
+    np.savez(path, **{k: v for k, v in arrays.items() if k != "row"})
+    with pytest.raises(ValueError, match=r"tri_cpm_views.npz: missing array\(s\) \['row'\]"):
+        tricpm_views.read_views(path)
+    # Predictions with the Tri-CPM stream and no views file: no Tri-CPM picture, and why.
+    with_tricpm = pred_arrays(streams=("pvh",))
+    with_tricpm["tri_cpm"] = with_tricpm["pvh"] + np.float32(0.01)
+    workdir = pred_workdir(tmp_path / "w", with_tricpm)
+    with caplog.at_level(logging.WARNING, logger="tcjax.evaluate"):
+        result = evaluate.evaluate(workdir, tmp_path / "out", resamples=20)
+    assert "tri_cpm_rejection.png" not in {p.name for p in result.pictures}
+    assert any("tri_cpm_views.npz is missing" in r.message for r in caplog.records)

@@ -1,10 +1,12 @@
-"""Tri-CPM in the pipeline (issue 14 §3): the CPM task's evaluation pass from belief maps to 3-D
-joints, and the runs cpm, lstm_tricpm and fusion_tricpm on tiny data."""
+"""Tri-CPM in the pipeline: the CPM task's evaluation pass from belief maps to 3-D joints, the
+runs cpm, lstm_tricpm and fusion_tricpm on tiny data, and the per-view detections they leave for
+the evaluation's pictures."""
 
 from __future__ import annotations
 
 import json
 
+import cv2
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -12,7 +14,9 @@ import pytest
 from experiments import demo
 from tcjax import evaluate
 from tcjax.data import input as tcinput
-from tcjax.streams import heatmaps
+from tcjax.evaluation import figures, tricpm_views
+from tcjax.formats import totalcapture as tc
+from tcjax.streams import heatmaps, tricpm
 from tcjax.training import pipeline, stages
 from tests.fake_capture import FakeCapture, FakeCrops
 
@@ -108,8 +112,7 @@ def test_tricpm_trains_cross_fitted_and_writes_its_three_streams(tricpm_run, tmp
     takes = {f"s{s}/{q}" for s, q in zip(train["subject"][:][predicted],
                                           train["sequence"][:][predicted], strict=True)}
     assert takes and "s1/acting1" not in takes
-    result = evaluate.evaluate(workdir, tmp_path / "out", resamples=20, config=config,
-                               crops_source_fn=crops.__getitem__)
+    result = evaluate.evaluate(workdir, tmp_path / "out", resamples=20)
     table = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert {"tri_cpm", "tri_cpm_tsp", "fused_tricpm"} <= set(table)
     assert "| Tri-CPM-TSP |" in result.text
@@ -118,21 +121,65 @@ def test_tricpm_trains_cross_fitted_and_writes_its_three_streams(tricpm_run, tmp
     assert "tri_cpm_views.png" not in {p.name for p in result.pictures}
 
 
-def test_the_pictures_detections_triangulate_to_the_stream(tricpm_run):
-    """tcjax.evaluate re-runs the CPM for its pictures: its points are the run's tri_cpm."""
+def test_the_views_left_for_the_pictures_triangulate_to_the_stream(tricpm_run):
+    """The detections of predictions/test.tri_cpm_views.npz, triangulated again through the
+    crops examples' cameras, give the tri_cpm stream and the rejection the file records."""
     workdir, _, config, crops = tricpm_run
-    found, result = evaluate.tricpm_detections(workdir, config, crops["test"], np.arange(3))
-    assert found.shape == (3, 4, 21, 3)
-    stream = np.load(next((workdir / "cpm" / "estimates").glob("test.step*.npy")))
-    cache = tcinput.FrameArrays(workdir / "cache" / "test")
-    crop_rows = tcinput.matching_rows(cache.index(),
-                                      tcinput.FrameArrays(workdir / "cache" / "crops" /
-                                                          "test").index())
-    for i in range(3):
-        row = int(np.flatnonzero(crop_rows == i)[0])
-        expect = np.where(np.isfinite(result.points[i]), result.points[i],
-                          cache["centre"][row])
-        np.testing.assert_allclose(stream[row], expect, atol=1e-4)
+    views = tricpm_views.read_views(tricpm_views.views_path(workdir, "test"))
+    with np.load(workdir / "predictions" / "test.npz") as npz:
+        stream, centre = npz["tri_cpm"], npz["centre"]
+        index = list(zip(npz["subject"], npz["sequence"], npz["frame"], strict=True))
+    assert len(views) == len(index) == 14  # the crops dataset has every test frame
+    assert views.detections_FxCxJx3.shape == (14, 4, 21, 3) and views.camera_numbers == (1, 2,
+                                                                                          3, 4)
+    assert (views.a, views.b) == (pytest.approx(config.cpm.a), pytest.approx(config.cpm.b))
+    for i, row in enumerate(views.row_F):
+        assert index[row] == (views.subject_F[i], views.sequence_F[i], views.frame_F[i])
+    test = crops["test"]
+    by_key = {(int(test[k]["subject"]), test[k]["sequence"].decode(), int(test[k]["frame"])): k
+              for k in range(len(test))}
+    examples = [test[by_key[(int(s), str(q), int(f))]] for s, q, f in
+                zip(views.subject_F, views.sequence_F, views.frame_F, strict=True)]
+    batch = {k: jnp.asarray(np.stack([e[k] for e in examples])) for k in tcinput.CAMERA_KEYS}
+    again = tricpm.triangulate_frames(tricpm.cameras_of_batch(batch),
+                                      jnp.asarray(views.detections_FxCxJx3), views.a, views.b)
+    points = np.asarray(again.points)
+    expect = np.where(np.isfinite(points), points, centre[views.row_F][:, None, :])
+    np.testing.assert_allclose(stream[views.row_F], expect, atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(again.inliers), views.inliers_FxJxC)
+    np.testing.assert_allclose(np.asarray(again.weights), views.weights_FxJxC, atol=1e-5)
+
+
+def test_the_views_picture_draws_a_frames_detections_on_its_videos(tricpm_run, tmp_path):
+    workdir, _, _, crops = tricpm_run
+    test = crops["test"].frames
+    rows = sorted((test.keys[i][2], i) for i in range(len(test))
+                  if test.keys[i][:2] == (4, "walking2"))
+    root = tmp_path / "capture"  # S4 walking2, the sequence the pictures follow
+    cams = crops["test"].cams
+    root.mkdir()
+    tc.write_calibration(tc.calibration_path(root), cams)
+    paths = tc.sequence_paths(root, 4, "walking2", num_cameras=len(cams))
+    paths.directory.mkdir(parents=True)
+    tc.write_vicon_positions(paths.gt_pos, np.stack([test[i]["joints"] for _, i in rows]))
+    for path in paths.videos:
+        tc.write_video(path, [np.zeros((240, 240, 3), np.uint8)] * len(rows))
+    result = evaluate.evaluate(workdir, tmp_path / "out", root, resamples=20)
+    assert {"tri_cpm_rejection.png", "tri_cpm_views.png"} <= {p.name for p in result.pictures}
+    # The middle one of the take's 7 frames, on its four views: the file's detections drawn.
+    views = tricpm_views.read_views(tricpm_views.views_path(workdir, "test"))
+    (mid,) = views.rows_of(4, "walking2", [3])
+    truth = test[rows[3][1]]["joints"][None]
+    images, numbers = evaluate.capture_images(root, 4, "walking2", np.array([3]), truth, 7,
+                                              views.camera_numbers, num_shown=8)
+    assert numbers == [1, 2, 3, 4]
+    found = views.detections_FxCxJx3[mid]
+    expect = figures.draw_detections_on_frames(
+        images[0], found[..., :2], found[..., 2], views.inliers_FxJxC[mid].swapaxes(0, 1),
+        tmp_path / "expect.png",
+        labels_C=["S4 walking2 #3 cam 1", "cam 2", "cam 3", "cam 4"])
+    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "out" / "tri_cpm_views.png")),
+                                  cv2.imread(str(expect)))
 
 
 def test_tricpm_without_a_crops_dataset_says_which(tmp_path):
