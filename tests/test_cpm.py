@@ -16,8 +16,10 @@ from tcjax.models import CPM, cpm
 from tcjax.streams import heatmaps
 
 # tcjax.training.trainer.FAST_COMPILE (XLA without its backend optimisations, for code run once or
-# twice), spelled out: importing the trainer costs this file 1.3 s.
+# twice) and STEP_COMPILE (LLVM's O1, what the trainer compiles its steps with on CPU), spelled
+# out: importing the trainer costs this file 1.3 s.
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+STEP_COMPILE = {"xla_backend_optimization_level": 1}
 
 # DEMO_SIZE shrunk further for a training test of seconds: 2 stages, stride 4, widths 16.
 TINY = dict(num_stages=2, trunk_features=(16, 16), trunk_kernels=(5, 5), image_features=16,
@@ -150,14 +152,16 @@ def test_a_small_cpm_learns_to_find_discs():
 
     Measured on 64 held-out crops: the last stage's decoded joints are 12.6 px off before,
     1.6 px after (median 0.7 px; the cells are 4 px), where always answering the crop's centre
-    is 9.3 px off; the loss falls 163 → 3.1. About 15 CPU-seconds, 6 of them compiling the
-    step; 150 steps leave 3.8 px, batch 8 ~8 px.
+    is 9.3 px off; the loss falls 163 → 3.1. About 10 CPU-seconds, 3 of them compiling the step
+    (with the trainer's STEP_COMPILE; XLA's defaults take 2 s longer and train the same); 150
+    steps leave 3.8 px, batch 8 ~8 px, and a learning rate of 6e-3 or 1e-2 over 100 or 120
+    steps 8 px.
     """
     model = _init(J, **TINY)
     graphdef, params = nnx.split(model)
     optimizer = optax.adam(3e-3)
 
-    @jax.jit
+    @functools.partial(jax.jit, compiler_options=STEP_COMPILE)
     @functools.partial(chex.assert_max_traces, n=1)   # one compile for every step
     def train_step(params, opt_state, key):
         crops, uv = _disc_crops(key)

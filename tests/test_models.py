@@ -20,11 +20,22 @@ from tcjax.training import trainer
 TINY = dict(volume_size=14, conv_features=(4, 6, 6, 6), fc_features=(16, 16))
 
 
-@functools.partial(jax.jit, static_argnums=0)
+def _init(make, seed: int = 0) -> nnx.Module:
+    """``make(rngs=...)`` initialised under one jit compiled without XLA's optimisations
+    (trainer.FAST_COMPILE): eager initialisation dispatches and compiles every kernel's sampler
+    on its own."""
+    graphdef = nnx.graphdef(nnx.eval_shape(lambda: make(rngs=nnx.Rngs(seed))))
+    key = jax.random.key(seed)
+    init = jax.jit(lambda k: nnx.state(make(rngs=nnx.Rngs(k)))).lower(key)
+    return nnx.merge(graphdef, init.compile(trainer.FAST_COMPILE)(key))
+
+
+@functools.partial(jax.jit, static_argnums=0, compiler_options=trainer.FAST_COMPILE)
 def _run(graphdef: nnx.GraphDef, state: nnx.State, inputs: jax.Array,
          dropout_key: jax.Array | None = None) -> jax.Array:
-    """The module's output, jitted (eager dispatch of each op is slow on a busy 2-core box);
-    with a dropout key, from a call with ``rngs``."""
+    """The module's output, jitted (eager dispatch of each op is slow on a busy 2-core box) without
+    XLA's optimisations (each is run a few times); with a dropout key, from a call with
+    ``rngs``."""
     module = nnx.merge(graphdef, state)
     if dropout_key is None:
         return module(inputs)
@@ -59,8 +70,8 @@ def test_pvh_net_parameter_count_matches_the_paper_table():
 
 def test_he_init_keeps_the_relu_layers_variance_and_leaves_the_read_out_lecun():
     # Kernel std: He sqrt(2 / fan_in) for every ReLU layer, LeCun sqrt(1 / fan_in) for FC3.
-    nets = {init: models.PVHNet(26, conv_features=(32, 32, 32, 32), fc_features=(256, 256),
-                                kernel_init=init, rngs=nnx.Rngs(0))
+    nets = {init: _init(functools.partial(models.PVHNet, 26, conv_features=(32, 32, 32, 32),
+                                          fc_features=(256, 256), kernel_init=init))
             for init in ("lecun_normal", "he_normal")}
     for init, gain in (("lecun_normal", 1.0), ("he_normal", 2.0)):
         net = nets[init]
@@ -71,22 +82,22 @@ def test_he_init_keeps_the_relu_layers_variance_and_leaves_the_read_out_lecun():
         read_out = np.asarray(net.fcs[-1].kernel[...])
         assert read_out.std() == pytest.approx(np.sqrt(1.0 / read_out.shape[0]), rel=0.1)
     with pytest.raises(ValueError, match="kernel_init: expected one of"):
-        models.PVHNet(7, **TINY, kernel_init="glorot", rngs=nnx.Rngs(0))
+        nnx.eval_shape(lambda: models.PVHNet(7, **TINY, kernel_init="glorot", rngs=nnx.Rngs(0)))
 
 
 def test_pvh_net_rejects_bad_input():
-    net = models.PVHNet(7, **TINY, rngs=nnx.Rngs(0))
+    net = nnx.eval_shape(lambda: models.PVHNet(7, **TINY, rngs=nnx.Rngs(0)))  # checked first
     with pytest.raises(ValueError, match=r"volume_BxDxDxDx1.*\(B, 14, 14, 14, 1\)"):
         net(jnp.zeros((2, 14, 14, 14)))
     with pytest.raises(ValueError, match="floating"):
         net(jnp.zeros((2, 14, 14, 14, 1), jnp.uint8))
     with pytest.raises(ValueError, match="conv_impl"):
-        models.PVHNet(7, **TINY, conv_impl="fft", rngs=nnx.Rngs(0))
+        nnx.eval_shape(lambda: models.PVHNet(7, **TINY, conv_impl="fft", rngs=nnx.Rngs(0)))
 
 
 def test_dropout_only_with_rngs_and_reproducible_per_key():
     # Dropout does not depend on how convolutions are computed; "xla" compiles fastest.
-    net = models.PVHNet(5, **TINY, dropout_rate=0.5, conv_impl="xla", rngs=nnx.Rngs(0))
+    net = _init(functools.partial(models.PVHNet, 5, **TINY, dropout_rate=0.5, conv_impl="xla"))
     volume = jax.random.uniform(jax.random.key(1), (2, 14, 14, 14, 1))
     np.testing.assert_array_equal(_apply(net, volume), _apply(net, volume))
     a = _apply(net, volume, jax.random.key(3))
@@ -95,14 +106,16 @@ def test_dropout_only_with_rngs_and_reproducible_per_key():
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
     assert not np.allclose(a, _apply(net, volume))
-    no_dropout = models.PVHNet(5, **TINY, dropout_rate=0.0, conv_impl="xla", rngs=nnx.Rngs(0))
+    no_dropout = _init(functools.partial(models.PVHNet, 5, **TINY, dropout_rate=0.0,
+                                         conv_impl="xla"))
     np.testing.assert_array_equal(_apply(no_dropout, volume, jax.random.key(3)),
                                   _apply(no_dropout, volume))
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(jax.jit, static_argnums=0, compiler_options=trainer.FAST_COMPILE)
 def _value_and_vjp(conv, x, w, key):
-    """conv(x, w) and its (dx, dw) for a random cotangent drawn from ``key``."""
+    """conv(x, w) and its (dx, dw) for a random cotangent drawn from ``key`` (run once: compiled
+    without XLA's optimisations)."""
     y, vjp = jax.vjp(conv, x, w)
     return y, vjp(jax.random.normal(key, y.shape))
 
@@ -146,7 +159,7 @@ def test_winograd_transforms_compute_a_correlation():
 
 def test_conv_impls_give_the_same_network_and_shapes():
     volume = jax.random.uniform(jax.random.key(2), (3, 14, 14, 14, 1))
-    outs = [_apply(models.PVHNet(5, **TINY, conv_impl=impl, rngs=nnx.Rngs(0)), volume)
+    outs = [_apply(_init(functools.partial(models.PVHNet, 5, **TINY, conv_impl=impl)), volume)
             for impl in conv3d.CONV_IMPLS]
     assert all(out.shape == (3, 5, 3) and out.dtype == jnp.float32 for out in outs)
     for out in outs[1:]:
@@ -227,7 +240,7 @@ def test_the_trainers_step_lowers_the_loss_on_a_fixed_batch(make, predict, input
     kx, ky, kd = jax.random.split(jax.random.key(0), 3)
     batch = fresh.shard({"inputs": np.asarray(jax.random.uniform(kx, inputs_shape)),
                          "targets": np.asarray(jax.random.normal(ky, (4, 5, 3)))})
-    state = fresh.init(jax.random.key(1))
+    state = fresh.init(jax.random.key(1), trainer.FAST_COMPILE)  # compiled fast: run once
     losses = []
     for _ in range(30):
         state, step_metrics = fresh.train_step(state, batch, kd)
@@ -239,9 +252,11 @@ def test_the_trainers_step_lowers_the_loss_on_a_fixed_batch(make, predict, input
 
 
 @pytest.mark.parametrize("make, predict, inputs_shape", [
-    (lambda rngs: models.PVHNet(5, **TINY, conv_impl="winograd", rngs=rngs), _pvh_net_call,
-     (4, 14, 14, 14, 1)),
-    (lambda rngs: models.TemporalLSTM(5, hidden_size=16, rngs=rngs), _lstm_call, (4, 5, 15)),
+    pytest.param(lambda rngs: models.PVHNet(5, **TINY, conv_impl="winograd", rngs=rngs),
+                 _pvh_net_call, (4, 14, 14, 14, 1), id="pvh_net",
+                 marks=pytest.mark.heavy),  # 35 CPU-s: XLA's defaults compile Winograd slowly
+    pytest.param(lambda rngs: models.TemporalLSTM(5, hidden_size=16, rngs=rngs), _lstm_call,
+                 (4, 5, 15), id="lstm"),
 ])
 def test_the_steps_compiler_options_leave_the_training_as_xlas_defaults_train(
         make, predict, inputs_shape, monkeypatch):
@@ -256,7 +271,7 @@ def test_the_steps_compiler_options_leave_the_training_as_xlas_defaults_train(
     def train(options):
         monkeypatch.setattr(trainer, "STEP_COMPILE", options)
         run = trainer.Trainer(task, trainer.make_mesh())
-        state, sharded = run.init(jax.random.key(1)), run.shard(batch)
+        state, sharded = run.init(jax.random.key(1), trainer.FAST_COMPILE), run.shard(batch)
         for _ in range(10):
             state, _ = run.train_step(state, sharded, kd)
         return jax.tree.leaves(state.params), np.asarray(run.predict(state, sharded))
