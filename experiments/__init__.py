@@ -119,7 +119,9 @@ def base_config() -> ml_collections.ConfigDict:
         train=train_config(learning_rate=1e-3, validate_at_start=True),
     ))
     config.fusion = ml_collections.ConfigDict(dict(
-        model=dict(hidden_size=64, residual=True),
+        # Ours: gate="per_joint", a learned weight per joint between the streams under the
+        # 64-unit layer (tcjax.models.fusion); "none" is the paper's layer alone.
+        model=dict(hidden_size=64, residual=True, gate="per_joint"),
         train=train_config(learning_rate=1e-4, validate_at_start=True),
     ))
     # Tri-CPM (§4.1; selected by config.stages' "tricpm"): Wei et al.'s CPM at their size
