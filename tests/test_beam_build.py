@@ -7,8 +7,10 @@ processes, pool or Beam (the protobuf map of an example's features is written in
 varies from process to process; the messages are equal). The metadata files are compared byte for
 byte.
 
-CI runs the small builds here (the mattes config of dummy_data, the DirectRunner with two worker
-processes). ``-m beam_full`` adds the pvh config through both command lines.
+The builds here are of dummy_data's mattes config, on the DirectRunner with two worker
+processes: the two that take 20-30 s on 2 cores (Beam against the pool, and ``kill -9``) are
+marked heavy (``make test-heavy``), the failing one runs in ``make test``. ``-m beam_full`` adds
+the pvh config through both command lines.
 """
 
 from __future__ import annotations
@@ -103,6 +105,7 @@ def _assert_same_builds(a: Path, b: Path, config: str, by_tfds_cli: bool = False
             assert text_a == text_b, name
 
 
+@pytest.mark.heavy
 def test_beam_and_pool_builds_give_the_same_examples_and_metadata(tmp_path):
     pool_builder = _prepare(tmp_path / "pool", "mattes", None)
     beam_builder = _prepare(tmp_path / "beam", "mattes", TWO_PROCESSES)
@@ -110,7 +113,7 @@ def test_beam_and_pool_builds_give_the_same_examples_and_metadata(tmp_path):
     reports = dict(beam_builder.info.metadata["sequences"])
     assert sorted(reports) == ["s1/rom1", "s1/walking2", "s4/acting3"]
     assert reports == json.loads(json.dumps(dict(pool_builder.info.metadata["sequences"])))
-    for report in reports.values():  # what the issue asks the metadata to carry, per sequence
+    for report in reports.values():  # what the metadata carries per sequence
         assert {"stream_frames", "dropped_frames", "skeleton", "mattes"} <= set(report)
     # Only the dataset is left: no reports directory, no scratch space, nothing incomplete.
     config_dir = _version_dir(tmp_path / "beam", "mattes").parent
@@ -149,6 +152,7 @@ Builder(data_dir=sys.argv[2], config="mattes", file_format="array_record").downl
 """
 
 
+@pytest.mark.heavy
 def test_a_beam_build_killed_outright_leaves_no_dataset_and_its_workers_exit(tmp_path):
     """``kill -9`` of the launcher while the Beam workers build: no version directory (tfds
     renames its incomplete directory into place only after the pipeline and the metadata), the

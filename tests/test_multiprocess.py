@@ -2,9 +2,10 @@
 process with two forced CPU devices: the same parameters, metrics and outputs (rtol 1e-5), and
 after ``kill -9`` of one process, a relaunch that finishes as the uninterrupted run.
 
-The quick test (in ``make test``) trains the fusion layer through tcjax.training.trainer.fit; the
-heavy one (``pytest -m heavy tests/test_multiprocess.py``, or ``make test-heavy``) the whole
-pipeline. Every process is a subprocess running tests/multiprocess_run.py.
+Both runs are marked heavy (``make test-heavy``): one trains the fusion layer through
+tcjax.training.trainer.fit (about a minute on 2 cores), the other the whole pipeline. Every
+process is a subprocess running tests/multiprocess_run.py. The pieces below, without processes,
+run in ``make test``.
 """
 
 from __future__ import annotations
@@ -179,6 +180,7 @@ FUSION = {"what": "fusion", "train": {"batch_size": 4, "eval_batch_size": 4, "nu
                                       "eval_every_steps": 2, "log_every_steps": 1}}
 
 
+@pytest.mark.heavy
 def test_two_processes_train_as_two_devices_and_resume_after_kill_9(tmp_path):
     # The fusion layer, 4 steps of a global batch of 4 (2 rows per process), validated and
     # checkpointed at steps 2 and 4. Both processes linger after the step-2 checkpoint; one is
