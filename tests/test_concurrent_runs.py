@@ -86,7 +86,6 @@ def test_a_failing_target_stops_the_others_and_a_lambda_is_refused(tmp_path):
 
 
 @pytest.mark.heavy
-@pytest.mark.heavy
 def test_two_jobs_train_the_same_runs_to_the_same_results(tmp_path):
     """Every run of the three stages in processes of their own, two at a time: the same best
     steps, validation errors and predictions as one after another in this process."""
@@ -119,7 +118,6 @@ def test_jobs_refuse_sources_a_run_process_cannot_be_handed(tmp_path):
     assert not (tmp_path / "summary.json").exists()
 
 
-@pytest.mark.heavy
 @pytest.mark.heavy
 def test_a_failing_run_stops_the_others_and_names_itself(tmp_path):
     config = tiny_config()

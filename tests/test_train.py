@@ -359,7 +359,6 @@ _SHARDED = textwrap.dedent("""
 
 
 @pytest.mark.heavy
-@pytest.mark.heavy
 def test_two_devices_split_the_batch_and_agree_with_one(tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                JAX_PLATFORMS="cpu")
