@@ -1,6 +1,7 @@
-"""Any rig and any camera subset (issue 13): the camera count comes from the capture's
-calibration, builder configs keep a subset of the cameras, and a model trained on some views is
-tested on others. Captures of 3 and 4 cameras are the committed 8-camera dummy capture cut down."""
+"""Any rig and any camera subset: the camera count comes from the capture's calibration, builder
+configs keep a subset of the cameras, and a model trained on some views is tested on others.
+Captures of 3 and 4 cameras are the committed 8-camera dummy capture cut down; building,
+training and evaluating each (13-23 s on 2 cores) is marked heavy."""
 
 from __future__ import annotations
 
@@ -184,6 +185,7 @@ def test_a_subsets_volumes_are_the_pvh_of_those_cameras_mattes(tmp_path):
 # ----------------------------------------------------------------------------- any rig, end to end
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("keep", [(1, 2, 3, 4), (1, 4, 6)], ids=["4cams", "3cams"])
 def test_a_capture_of_any_camera_count_builds_trains_and_evaluates(tmp_path, keep):
     capture = keep_cameras(DUMMY, tmp_path / "capture", keep)

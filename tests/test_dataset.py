@@ -366,6 +366,7 @@ def test_an_interrupted_build_leaves_nothing_finished_and_a_rerun_completes(
     assert sorted(p.name for p in (version_dir / version).iterdir() if p.is_dir()) == []
 
 
+@pytest.mark.heavy  # 11 s on 2 cores: the worker processes start and import the builder
 def test_worker_processes_build_what_this_process_builds(capture, tmp_path):
     index = tc.index_capture(capture)
     entries = [index.get(1, "rom1"), index.get(4, "acting3")]
@@ -472,6 +473,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.heavy  # 14 s on 2 cores: the pvh config built and read in a fresh process
 def test_builds_and_reads_without_tensorflow(capture, tmp_path):
     """array_record build and tfds.data_source read in a process where TensorFlow cannot be
     imported; the volumes hold the performer around a centre found without ground truth, and

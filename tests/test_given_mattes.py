@@ -1,5 +1,5 @@
 """Given mattes in their three forms (tcjax.formats.totalcapture.mattes) and per-sequence clean
-plates: what the builder reads, and what the metadata says it read (issue 13 §4)."""
+plates: what the builder reads, and what the metadata says it read."""
 
 from __future__ import annotations
 

@@ -35,6 +35,7 @@ def tiny_config():
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
+    """The vision stages trained on the fake release (25 s on 2 cores: its tests are heavy)."""
     workdir = tmp_path_factory.mktemp("h36m")
     summary = pipeline.train_and_evaluate(tiny_config(), workdir, sources().__getitem__)
     return workdir, summary
@@ -64,6 +65,7 @@ def test_a_take_is_named_by_its_action_not_its_file_stem():
         tcinput.check_example(half)
 
 
+@pytest.mark.heavy
 def test_the_vision_stages_train_without_imus_and_write_table2s_streams(trained):
     workdir, summary = trained
     assert sorted(summary["stages"]) == ["lstm_pvh", "pvh", "pvh/fold0", "pvh/fold1"]
@@ -88,6 +90,7 @@ def test_stages_that_need_imus_are_refused_on_a_dataset_without_them(tmp_path):
     assert not (tmp_path / "w").exists()
 
 
+@pytest.mark.heavy
 def test_evaluate_writes_table2_per_action_with_the_papers_rows(trained, tmp_path):
     workdir, _ = trained
     result = evaluate.evaluate(workdir, tmp_path / "out", resamples=50)
@@ -143,6 +146,7 @@ def h36m_built(tmp_path_factory):
     return data_dir
 
 
+@pytest.mark.heavy  # 42 s on 2 cores: two configs built, four stages trained
 def test_the_builders_examples_train_table2s_streams_tri_cpm_included(h36m_built, tmp_path):
     """The contract between the human36m builder and the pipeline, on the builder's own output:
     volumes and crops of one take matched by action and sub-action, the vision stages and

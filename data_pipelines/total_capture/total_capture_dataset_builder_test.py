@@ -10,6 +10,10 @@ train, s1/walking2 for test and test_seen, s4/acting3 for test and test_unseen) 
 
 import pytest
 
+# The harness's build of every builder config of the dummy capture takes 43 s on 2 cores: the
+# module runs in `make test-heavy`, not `make test`.
+pytestmark = pytest.mark.heavy
+
 # tfds.testing imports dill, which tensorflow-datasets does not install; say so rather than error.
 pytest.importorskip("dill", reason="tfds.testing needs dill (add it to the dev extra)")
 
