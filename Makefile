@@ -60,13 +60,18 @@ $(STAMP): $(RUN_STAMP)
 	$(PY) -m pip install -q --no-compile -c constraints.txt -e '.[dev]'
 	touch $@
 
+# Two workers, each test file on one (they share module fixtures); the 25 slowest tests listed at
+# the end. `make test` leaves out the tests marked heavy and beam_full (pyproject.toml).
+PYTEST := $(PY) -m pytest -n 2 --dist loadfile --durations=25
 test: $(STAMP)
-	$(PY) -m pytest -n 2 --dist loadfile
+	$(PYTEST)
 
-# The tests marked heavy (minutes; `make test` leaves them out): the whole pipeline on two JAX
-# processes against two devices, and resumed after kill -9 of the coordinator's process.
+# The tests marked heavy, each 10 s or more on 2 cores: training on several JAX processes or
+# jobs (kill -9 and resume included), whole dataset builds (the tfds harness, Beam, worker pools,
+# without TensorFlow), and the pipeline on Human3.6M and on 3- and 4-camera rigs. CI runs them
+# after `make test`. The larger Beam builds (beam_full) stay out of both.
 test-heavy: $(STAMP)
-	$(PY) -m pytest -m heavy
+	$(PYTEST) -m "heavy and not beam_full"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check tcjax tests benchmarks experiments data_pipelines
