@@ -115,6 +115,9 @@ def base_config() -> ml_collections.ConfigDict:
     ))
     config.lstm = ml_collections.ConfigDict(dict(
         look_back=5,
+        # tcjax.training.stages.LSTM_INPUTS: "motion" (ours), the window minus its last frame,
+        # a correction to the last frame; "window" (the paper's), the estimates themselves.
+        inputs="motion",
         model=dict(hidden_size=1024, num_layers=2, residual=True),
         train=train_config(learning_rate=1e-3, validate_at_start=True),
     ))

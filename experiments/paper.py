@@ -55,6 +55,7 @@ def get_config(arg: str | None = None) -> ml_collections.ConfigDict:
                             num_steps=150_000, eval_every_steps=5_000, log_every_steps=100)
     config.lstm.train.update(batch_size=256, eval_batch_size=1024, num_steps=50_000,
                              eval_every_steps=2_500, log_every_steps=100)
+    config.lstm.inputs = "window"      # the paper's LSTMs read the estimates themselves
     config.fusion.model.gate = "none"  # the paper's 64-unit layer alone
     config.fusion.train.update(batch_size=256, eval_batch_size=1024, num_steps=30_000,
                                eval_every_steps=2_500, log_every_steps=100)

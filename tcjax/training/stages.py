@@ -173,15 +173,34 @@ def pvh_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "p
     return _task(name, key, models.PVHNet, predict, augment if augmented else None)
 
 
+LSTM_INPUTS = ("window", "motion")
+"""What the temporal LSTM reads (``config.lstm.inputs``): "window", the paper's, the window's
+estimates as the feed gives them (metres, relative to the last frame's volume centre); or
+"motion", ours, each frame of the window minus its last frame, the LSTM's output then added to
+the last frame. A look-back's job is to tell noise from motion, which the differences between
+its frames show wherever the body stands and whatever pose it holds; read from the estimates
+themselves, the same correction must be learnt at every position and pose, and a small capture
+teaches it only for the poses it has (tests/test_positive_controls.py: on i.i.d. noise over
+slow motion "window" learns nothing that transfers to new takes, "motion" removes a third)."""
+
+
 def lstm_task(section: ml_collections.ConfigDict, num_joints: int, name: str = "lstm") -> Task:
     """A TemporalLSTM from one stream's window ``(B, T, 1, J, 3)`` to ``(B, J, 3)``;
-    ``section`` is ``config.lstm``."""
-    key = _key("lstm", section, num_joints)
+    ``section`` is ``config.lstm``, whose ``inputs`` (``LSTM_INPUTS``) says what the LSTM
+    reads."""
+    inputs = section.get("inputs", "window")
+    if inputs not in LSTM_INPUTS:
+        raise ValueError(f"lstm.inputs: expected one of {LSTM_INPUTS}, got {inputs!r}")
+    key = _key("lstm", section, num_joints, inputs=inputs)
 
     def predict(model, batch, dropout_key):
         del dropout_key  # the paper's TSP model has no dropout
         x_BxTxSxJx3 = batch["inputs"]
-        return _joints(model(x_BxTxSxJx3.reshape(*x_BxTxSxJx3.shape[:2], -1)), num_joints)
+        if inputs == "window":
+            return _joints(model(x_BxTxSxJx3.reshape(*x_BxTxSxJx3.shape[:2], -1)), num_joints)
+        last_Bx1xSxJx3 = x_BxTxSxJx3[:, -1:]
+        motion = (x_BxTxSxJx3 - last_Bx1xSxJx3).reshape(*x_BxTxSxJx3.shape[:2], -1)
+        return _joints(model(motion), num_joints) + last_Bx1xSxJx3[:, 0, 0]
 
     return _task(name, key, models.TemporalLSTM, predict)
 
