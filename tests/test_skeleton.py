@@ -94,7 +94,9 @@ def test_the_joints_parents_and_imu_sites_are_the_documented_ones():
     # constants. docs/totalcapture.md states the real release's layout, written by hand: the joint
     # table ("| # | joint | parent |", twice per row) and the sentence listing the sites.
     page = DATASET_PAGE.read_text()
-    cells = re.findall(r"\| (\d+) \| (\w+) \| (\w+|— \(root\)) ", page)
+    section = page.partition("### The 21 joints, in file order, and their parents")[2]
+    assert section, f"{DATASET_PAGE}: no section on the 21 joints"
+    cells = re.findall(r"\| (\d+) \| (\w+) \| (\w+|— \(root\)) ", section.split("\n\n")[1])
     table = {int(k): (name, parent) for k, name, parent in cells}
     assert sorted(table) == list(range(21)), f"{DATASET_PAGE}: the joint table's rows"
     s = sk.TOTALCAPTURE_21
