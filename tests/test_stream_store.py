@@ -122,18 +122,24 @@ def test_the_cpm_keeps_its_views_of_the_evaluation_splits(tmp_path, frames):
     s, predictor = store(tmp_path, frames)
     assert s.keeps_views(Run(CPM), "test") and not s.keeps_views(Run(CPM), "train")
     assert not s.keeps_views(Run(CPM, 0), "test") and not s.keeps_views(Run(PVH), "test")
+    s.run_estimates(Run(CPM))
+    assert [(name, list(rows), views) for name, rows, views in predictor.calls] == [
+        ("cpm", ["test", "train"], ["test"])]
     path = s.views(Run(CPM), "test")
     assert path == tmp_path / "cpm" / "estimates" / "test.step2.views.npz"
-    assert predictor.calls[0][0] == "cpm" and predictor.calls[0][2] == ["test"]
+    assert len(predictor.calls) == 1  # made with the estimates
     with np.load(path) as npz:
         assert npz["detections"].shape == (len(frames["test"]), 4, 21, 3)
-    # A views file gone (a workdir trained before they were kept): that split is made again.
+    # A views file gone (a workdir trained before they were kept): the estimates alone do not
+    # need it; asked for, it is made again with its split's estimates.
     path.unlink()
     again, predictor = store(tmp_path, frames)
+    assert not again.has_views(Run(CPM), "test")
     again.run_estimates(Run(CPM))
+    assert predictor.calls == [] and not path.exists()
+    assert again.views(Run(CPM), "test") == path and again.has_views(Run(CPM), "test")
     assert [(name, list(rows), views) for name, rows, views in predictor.calls] == [
         ("cpm", ["test"], ["test"])]
-    assert path.is_file()
     with pytest.raises(ValueError, match="pvh: keeps no views of split test"):
         s.views(Run(PVH), "test")
 

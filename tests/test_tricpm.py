@@ -5,6 +5,7 @@ the evaluation's pictures."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import cv2
 import jax.numpy as jnp
@@ -180,6 +181,27 @@ def test_the_views_picture_draws_a_frames_detections_on_its_videos(tricpm_run, t
         labels_C=["S4 walking2 #3 cam 1", "cam 2", "cam 3", "cam 4"])
     np.testing.assert_array_equal(cv2.imread(str(tmp_path / "out" / "tri_cpm_views.png")),
                                   cv2.imread(str(expect)))
+
+
+def test_predictions_without_the_crops_dataset_write_the_views_already_made(tricpm_run,
+                                                                             tmp_path):
+    """A later run of other stages opens no crops dataset: the CPM's views made with its
+    estimates are written again, and a workdir whose CPM made none gets its predictions
+    without them."""
+    workdir, _, config, crops = tricpm_run
+    sources = {split: c.frames for split, c in crops.items()}
+    copy = tmp_path / "work"
+    shutil.copytree(workdir, copy)
+    views = copy / "predictions" / "test.tri_cpm_views.npz"
+    views.unlink()
+    written = pipeline._Pipeline(config, copy, sources).write_predictions()
+    assert [p.name for p in written] == ["test.npz", "test.tri_cpm_views.npz"]
+    assert views.is_file()
+    for made in (copy / "cpm" / "estimates").glob("*.views.npz"):
+        made.unlink()
+    views.unlink()
+    written = pipeline._Pipeline(config, copy, sources).write_predictions()
+    assert [p.name for p in written] == ["test.npz"] and not views.exists()
 
 
 def test_tricpm_without_a_crops_dataset_says_which(tmp_path):

@@ -387,9 +387,15 @@ class _Pipeline:
             distributed.on_primary("predictions",
                                    lambda path=path, arrays=arrays: files.write_npz(path, **arrays))
             written.append(path)
-            for stage in trained:
-                if self.store.keeps_views(Run(stage), split):
-                    written.append(self._write_views(Run(stage), split, index))
+            for run in (Run(stage) for stage in trained):
+                if not self.store.keeps_views(run, split):
+                    continue
+                # Made with the estimates; made afresh only where the crops dataset is open.
+                if split in self.feed.crop_sources or self.store.has_views(run, split):
+                    written.append(self._write_views(run, split, index))
+                else:
+                    logger.info("%s: no views of split %s to write (select the Tri-CPM runs, "
+                                "--stages=...,tricpm, to make them)", run.name, split)
         return written
 
     def _write_views(self, run: Run, split: str, index: Mapping[str, np.ndarray]) -> Path:

@@ -17,8 +17,10 @@ the rows it does not predict), so that deleting a run to retrain it takes them a
 by the checkpoint's step, so that a run trained further never hands on stale ones. A stage whose
 records hold a frame's views (tcjax.training.records.Source.CROPS) also keeps, from its full run
 on each evaluation split, ``<run>/estimates/<split>.step<N>.views.npz``: the frames' rows
-(``row``) and their views (tcjax.training.tricpm_views). They are made once, by the ``predict``
-function the store is given, and read back after.
+(``row``) and their views (tcjax.training.tricpm_views), the camera numbers and the sigmoid's
+``a``, ``b``. Both are made once, by the ``predict`` function the store is given, in one pass,
+and read back after; views missing beside existing estimates (a workdir trained before views
+were kept) are made when asked for (:meth:`StreamStore.views`), not for the estimates alone.
 """
 
 from __future__ import annotations
@@ -151,36 +153,48 @@ class StreamStore:
         """``run``'s best checkpoint's estimates on each split of its estimate rows (NaN in the
         others): read from its directory, or made and written there (with its views, where it
         keeps them) when missing."""
+        directory, step = run.directory(self.workdir), self._best_step(run)
+        paths = {s: estimates_path(directory, s, step) for s in self.plan.estimate_rows(run)}
+        there = distributed.primary_says([p.exists() for p in paths.values()])
+        self._make(run, [s for s, ok in zip(paths, there, strict=True) if not ok])
+        return {s: tcinput.NpyArray(p) for s, p in paths.items()}
+
+    def has_views(self, run: Run, split: str) -> bool:
+        """Whether ``run``'s views of ``split`` from its best checkpoint are in its directory."""
+        path = views_path(run.directory(self.workdir), split, self._best_step(run))
+        return bool(distributed.primary_says([path.exists()])[0])
+
+    def views(self, run: Run, split: str) -> Path:
+        """The file of ``run``'s views of ``split``; made (with the split's estimates, written
+        again) when missing, as in a workdir trained before views were kept."""
+        if not self.keeps_views(run, split):
+            raise ValueError(f"{run.name}: keeps no views of split {split}")
+        if not self.has_views(run, split):
+            self._make(run, [split])
+        return views_path(run.directory(self.workdir), split, self._best_step(run))
+
+    def _make(self, run: Run, splits: Sequence[str]) -> None:
+        """Predicts ``run``'s estimates of ``splits`` (with its views, where it keeps them) and
+        writes them, removing those of other steps."""
+        if not splits:
+            return
         inputs = [self.stream(read) for read in run.stage.reads]
         directory, step = run.directory(self.workdir), self._best_step(run)
         rows = self.plan.estimate_rows(run)
-        paths = {s: estimates_path(directory, s, step) for s in rows}
-        views = {s: views_path(directory, s, step) for s in rows if self.keeps_views(run, s)}
-        wanted = [*paths.values(), *views.values()]
-        there = dict(zip(wanted, distributed.primary_says([p.exists() for p in wanted]),
-                         strict=True))
-        missing = [s for s in rows if not there[paths[s]] or (s in views and not there[views[s]])]
-        if missing:
-            made = self.predict(run, {s: rows[s] for s in missing}, inputs,
-                                [s for s in missing if s in views])
-            for split in missing:
+        views = [s for s in splits if self.keeps_views(run, s)]
+        made = self.predict(run, {s: rows[s] for s in splits}, inputs, views)
+        for split in splits:
 
-                def write(split=split, estimate=made[split]) -> None:
-                    files.write_npy(paths[split], estimate.world)
-                    _remove_stale(paths[split], ".npy")
-                    if split in views:
-                        files.write_npz(views[split], **estimate.views)
-                        _remove_stale(views[split], ".views.npz")
+            def write(split=split, estimate=made[split]) -> None:
+                path = estimates_path(directory, split, step)
+                files.write_npy(path, estimate.world)
+                _remove_stale(path, ".npy")
+                if split in views:
+                    path = views_path(directory, split, step)
+                    files.write_npz(path, **estimate.views)
+                    _remove_stale(path, ".views.npz")
 
-                distributed.on_primary(f"{run.name} estimates", write)
-        return {s: tcinput.NpyArray(p) for s, p in paths.items()}
-
-    def views(self, run: Run, split: str) -> Path:
-        """The file of ``run``'s views of ``split`` (made with its estimates when missing)."""
-        if not self.keeps_views(run, split):
-            raise ValueError(f"{run.name}: keeps no views of split {split}")
-        self.run_estimates(run)
-        return views_path(run.directory(self.workdir), split, self._best_step(run))
+            distributed.on_primary(f"{run.name} estimates", write)
 
     def _trained_stream(self, stage: Stage) -> PerSplit:
         """The stream on the evaluation splits and, when a later input reads it, the training
