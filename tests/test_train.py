@@ -66,11 +66,17 @@ def test_all_stages_train_and_leave_checkpoints_metrics_and_predictions(trained)
     for name, result in summary["stages"].items():
         # data.fold_steps="same_epochs": a fold run trains ⌈2·(2−1)/2⌉ = 1 of the 2 steps.
         steps = 1 if name in folds else 2
-        assert result["best_step"] == steps, name
+        # The residual stages (LSTMs, fusion) validate their step 0 too, and may keep it.
+        residual = not name.startswith("pvh")
+        assert result["best_step"] in ((0, steps) if residual else (steps,)), name
         assert np.isfinite(result["val_mpjpe_mm"]) and result["val_mpjpe_mm"] > 0
         lines = [json.loads(x) for x in (workdir / name / "metrics.jsonl").read_text().splitlines()]
         assert [x["step"] for x in lines if "loss" in x] == list(range(1, steps + 1))
-        assert [x["step"] for x in lines if "val_mpjpe_mm" in x] == [steps]
+        validated = [x for x in lines if "val_mpjpe_mm" in x]
+        assert [x["step"] for x in validated] == ([0, steps] if residual else [steps])
+        assert result["val_mpjpe_mm_at_start"] == (
+            pytest.approx(validated[0]["val_mpjpe_mm"]) if residual else None)
+        assert result["val_mpjpe_mm"] == pytest.approx(min(x["val_mpjpe_mm"] for x in validated))
     assert summary["val_mpjpe_mm"] == summary["stages"]["fusion"]["val_mpjpe_mm"]
     predictions = np.load(workdir / "predictions" / "test.npz")
     n = len(sources["test"])
@@ -255,8 +261,9 @@ def test_resume_and_a_second_run_with_one_seed_repeat_every_step(trained, tmp_pa
     resumed = pipeline.train_and_evaluate(tiny_config(), tmp_path, sources.__getitem__)
     assert resumed["stages"] == summary["stages"]
     for name, task in stage_tasks(tiny_config()).items():
-        # The interrupted ConvNet also validated at its early stop (step 1); the rest is equal.
-        lines = [x for x in step_lines(tmp_path / name) if "loss" in x or x["step"] == 2]
+        # The interrupted ConvNet also validated at its early stop (step 1); the rest is equal
+        # (the residual stages' step-0 validation included).
+        lines = [x for x in step_lines(tmp_path / name) if "loss" in x or x["step"] in (0, 2)]
         assert lines == step_lines(workdir / name), name
         a, b = restore_state(workdir / name, task, 2), restore_state(tmp_path / name, task, 2)
         for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
@@ -367,7 +374,7 @@ def test_two_devices_split_the_batch_and_agree_with_one(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     two = json.loads(out.stdout.strip().splitlines()[-1])
     one = fusion_fit(tmp_path / "one")
-    assert [x["step"] for x in two] == [x["step"] for x in one] == [1, 2, 2]
+    assert [x["step"] for x in two] == [x["step"] for x in one] == [0, 1, 2, 2]
     for a, b in zip(one, two, strict=True):
         for key in a:
             np.testing.assert_allclose(a[key], b[key], rtol=1e-5, err_msg=key)
