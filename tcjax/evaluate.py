@@ -22,8 +22,9 @@ Writes into ``--out`` (default ``results/<workdir name>``):
                                        seen, unseen and all frames, on 21 and 16 joints
   claims.json                          the paper's claims on unseen subjects, as measured:
                                        per claim both MPJPEs, margin_mm (baseline − stream),
-                                       interval_mm (95 % bootstrap over whole test takes),
-                                       verdict (holds / fails / not resolved), takes, resamples
+                                       interval_mm (95 % t-interval over whole test takes)
+                                       and its verdict (holds / fails / not resolved), the
+                                       percentile bootstrap's beside it, takes, resamples
                                        (``tcjax.evaluation.scoring``'s docstring)
   evaluation.md                        all of the above as text: what this command prints
   per_joint_errors.png                 per-joint MPJPE bars of every stream

@@ -136,6 +136,8 @@ def test_a_resumed_run_logs_each_step_once(copy):
     ("data.folds", 1, r"data.folds: expected 0 \(no cross-fitting\) or an integer >= 2"),
     ("data.folds", 9, r"data.folds=9: only 3 training takes"),
     ("imu.placement", "hips", r"imu.placement: expected one of \('joint_mean', 'root', 'vi"),
+    ("lstm.inputs", "deltas", r"lstm.inputs: expected one of \('window', 'motion'\)"),
+    ("fusion.model.gate", "soft", r"fusion.model.gate: expected one of \('none', 'per_joint'"),
     ("pvh.train.optimizer", "sgd", r"pvh.train.optimizer: expected one of \('rmsprop', 'adam'"),
     ("data.fold_steps", "half", r"data.fold_steps: expected one of \('same_epochs', 'same_s"),
     ("pvh.shift_m", (0.1, -0.1, 0.1),

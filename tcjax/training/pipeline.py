@@ -92,6 +92,7 @@ from tcjax import models
 from tcjax.data import input as tcinput
 from tcjax.data import protocol
 from tcjax.models.conv3d import CONV_IMPLS
+from tcjax.models.fusion import GATES
 from tcjax.models.pvh_net import KERNEL_INITS
 from tcjax.streams import imu
 from tcjax.training import concurrent_runs, distributed, folds, tricpm_views
@@ -99,6 +100,7 @@ from tcjax.training import workdir as tcworkdir
 from tcjax.training.records import Feed, cache_splits
 from tcjax.training.run_plan import Run, RunPlan, split_names
 from tcjax.training.stages import (
+    LSTM_INPUTS,
     OPTIMIZERS,
     SECTIONS,
     Stage,
@@ -143,7 +145,8 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     outside [0, 1), a ``pvh.heading_band_m`` that is not (low, high) metres, an unknown
     ``pvh.model.kernel_init`` or ``conv_impl``, ``data.val_rule`` or ``data.fold_steps``,
     ``data.val_fraction`` outside (0, 1) for the ``tail`` rule, ``data.folds`` not 0 or at
-    least 2, an unknown ``imu.placement`` or ``imu.spine``, a negative ``data.worker_count``,
+    least 2, an unknown ``lstm.inputs``, ``fusion.model.gate``, ``imu.placement`` or
+    ``imu.spine``, a negative ``data.worker_count``,
     an unknown stage, or split names given as one string (the takes that ``data.val_takes``
     names are checked against the data, by tcjax.training.folds)."""
     for section in SECTIONS:
@@ -193,6 +196,10 @@ def check_config(config: ml_collections.ConfigDict) -> None:
     for key, value, known in (("kernel_init", config.pvh.model.kernel_init, KERNEL_INITS),
                               ("conv_impl", config.pvh.model.conv_impl, CONV_IMPLS)):
         _expect(value in known, f"pvh.model.{key}", f"one of {tuple(known)}", value)
+    _expect(config.lstm.get("inputs", "window") in LSTM_INPUTS, "lstm.inputs",
+            f"one of {LSTM_INPUTS}", config.lstm.get("inputs"))
+    _expect(config.fusion.model.get("gate", "none") in GATES, "fusion.model.gate",
+            f"one of {GATES}", config.fusion.model.get("gate"))
     _expect(config.imu.placement in imu.IMU_PLACEMENTS, "imu.placement",
             f"one of {imu.IMU_PLACEMENTS}", config.imu.placement)
     _expect(config.imu.get("spine") in imu.SPINE_MODES, "imu.spine",
