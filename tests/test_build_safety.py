@@ -114,6 +114,7 @@ Builder(data_dir=sys.argv[2], config="mattes", file_format="array_record", num_w
 """
 
 
+@pytest.mark.heavy  # 9-10 s on 2 cores: a build in a process of its own, killed
 def test_a_rebuild_killed_outright_keeps_the_finished_dataset_and_the_next_clears_up(
     copies, caplog
 ):

@@ -176,6 +176,7 @@ def test_the_config_is_locked_against_unknown_keys():
         parse(f"--config={DEMO}", "--config.pvh.model.no_such_width=3")
 
 
+@pytest.mark.heavy  # 8-15 s on 2 cores: tcjax.main starts in a process of its own
 def test_main_refuses_an_unknown_override(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "tcjax.main", f"--config={DEMO}:runlocal",
