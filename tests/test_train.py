@@ -248,6 +248,7 @@ def test_l2_loss_is_eq5_summed_over_coordinates_averaged_over_joints():
     assert float(trainer.batch_mpjpe_mm(pred, target)) == pytest.approx(metrics.mpjpe(pred, target))
 
 
+@pytest.mark.heavy  # 10 s on 2 cores: the pipeline again, stopped and resumed
 def test_resume_and_a_second_run_with_one_seed_repeat_every_step(trained, tmp_path):
     # The ConvNet is stopped after step 1 and resumed (parameters, optimiser state, the data
     # iterator, and keys that depend on the step only); the later stages then run afresh.

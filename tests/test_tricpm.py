@@ -84,6 +84,8 @@ def test_matching_rows_finds_each_frame_in_another_order_and_marks_the_missing()
 
 @pytest.fixture(scope="module")
 def tricpm_run(tmp_path_factory):
+    """Every stage and Tri-CPM's, cross-fitted, on the fake capture and its crops: 28 s on 2
+    cores, so the tests that read it are marked heavy."""
     workdir = tmp_path_factory.mktemp("tricpm")
     frames = {"train": FakeCapture(subjects=(1, 2), num_frames=8, seed=0),
               "test": FakeCapture(subjects=(4,), sequences=("walking2", "acting3"),
@@ -97,6 +99,7 @@ def tricpm_run(tmp_path_factory):
     return workdir, summary, config, crops
 
 
+@pytest.mark.heavy
 def test_tricpm_trains_cross_fitted_and_writes_its_three_streams(tricpm_run, tmp_path):
     workdir, summary, config, crops = tricpm_run
     assert {"cpm", "cpm/fold0", "cpm/fold1", "lstm_tricpm", "lstm_tricpm/fold0",
@@ -122,6 +125,7 @@ def test_tricpm_trains_cross_fitted_and_writes_its_three_streams(tricpm_run, tmp
     assert "tri_cpm_views.png" not in {p.name for p in result.pictures}
 
 
+@pytest.mark.heavy
 def test_the_views_left_for_the_pictures_triangulate_to_the_stream(tricpm_run):
     """The detections of predictions/test.tri_cpm_views.npz, triangulated again through the
     crops examples' cameras, give the tri_cpm stream and the rejection the file records."""
@@ -151,6 +155,7 @@ def test_the_views_left_for_the_pictures_triangulate_to_the_stream(tricpm_run):
     np.testing.assert_allclose(np.asarray(again.weights), views.weights_FxJxC, atol=1e-5)
 
 
+@pytest.mark.heavy
 def test_the_views_picture_draws_a_frames_detections_on_its_videos(tricpm_run, tmp_path):
     workdir, _, _, crops = tricpm_run
     test = crops["test"].frames
