@@ -188,6 +188,7 @@ def test_the_views_picture_draws_a_frames_detections_on_its_videos(tricpm_run, t
                                   cv2.imread(str(expect)))
 
 
+@pytest.mark.heavy
 def test_predictions_without_the_crops_dataset_write_the_views_already_made(tricpm_run,
                                                                              tmp_path):
     """A later run of other stages opens no crops dataset: the CPM's views made with its
