@@ -1,7 +1,7 @@
 """Any rig and any camera subset: the camera count comes from the capture's calibration, builder
 configs keep a subset of the cameras, and a model trained on some views is tested on others.
-Captures of 3 and 4 cameras are the committed 8-camera dummy capture cut down; building,
-training and evaluating each (13-23 s on 2 cores) is marked heavy."""
+Captures of 3 and 4 cameras are the committed 8-camera dummy capture cut down. The tests that
+build, train and evaluate (7-23 s each on 2 cores) are marked heavy."""
 
 from __future__ import annotations
 
@@ -229,6 +229,7 @@ def test_dataset_split_reads_another_config_of_the_same_dataset():
         tcinput.dataset_split("total_capture/pvh", "a/b/test")
 
 
+@pytest.mark.heavy
 def test_trained_on_some_cameras_tested_on_the_others(tmp_path):
     """experiments/cameras.py: every stage trains on cameras 1, 3, 5, 7, predictions are written
     for the test frames through those cameras and through 2, 4, 6, 8, and each evaluation says

@@ -229,9 +229,11 @@ def _lstm_call(model, batch, dropout_key):
 
 
 @pytest.mark.parametrize("make, predict, inputs_shape", [
-    (lambda rngs: models.PVHNet(5, **TINY, dropout_rate=0.1, rngs=rngs), _pvh_net_call,
-     (4, 14, 14, 14, 1)),
-    (lambda rngs: models.TemporalLSTM(5, hidden_size=16, rngs=rngs), _lstm_call, (4, 5, 15)),
+    pytest.param(lambda rngs: models.PVHNet(5, **TINY, dropout_rate=0.1, rngs=rngs),
+                 _pvh_net_call, (4, 14, 14, 14, 1), id="pvh_net",
+                 marks=pytest.mark.heavy),  # 7-10 CPU-s, most of it compiling the step
+    pytest.param(lambda rngs: models.TemporalLSTM(5, hidden_size=16, rngs=rngs), _lstm_call,
+                 (4, 5, 15), id="lstm"),
 ])
 def test_the_trainers_step_lowers_the_loss_on_a_fixed_batch(make, predict, inputs_shape):
     task = trainer.Task(name="model", key=inputs_shape, make_model=make, predict=predict,

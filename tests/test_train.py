@@ -45,7 +45,8 @@ NPZ_KEYS = ("subject", "sequence", "frame", "joints", "centre",
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """All three stages, two steps each, in one workdir; and, counted right after that run on
-    Trainers it made itself, how many Trainers it made and each one's compilations."""
+    Trainers it made itself, how many Trainers it made and each one's compilations. 20 s on 2
+    cores (49 compilations, ten runs): the tests that read it are marked heavy."""
     workdir = tmp_path_factory.mktemp("all")
     sources = fake_sources()
     trainer.trainer_for.cache_clear()
@@ -58,6 +59,7 @@ def trained(tmp_path_factory):
     return workdir, summary, sources, (compiled, trainers)
 
 
+@pytest.mark.heavy
 def test_all_stages_train_and_leave_checkpoints_metrics_and_predictions(trained):
     workdir, summary, sources, _ = trained
     # Cross-fitted: the stages whose streams later stages read also ran on each of two folds.
@@ -98,6 +100,7 @@ def _record_rows(records) -> np.ndarray:
     return records.rows if isinstance(records, tcinput.SubsetSource) else records.windows[:, -1]
 
 
+@pytest.mark.heavy
 def test_cross_fitting_no_model_predicts_a_take_it_trained_on(trained):
     workdir, _, sources, _ = trained
     pipe = pipeline._Pipeline(tiny_config(), workdir, sources)
@@ -136,6 +139,7 @@ def test_cross_fitting_no_model_predicts_a_take_it_trained_on(trained):
             np.testing.assert_array_equal(np.asarray(stream)[mine], np.load(path)[mine])
 
 
+@pytest.mark.heavy
 def test_each_step_and_prediction_compiles_once(trained):
     # Padded evaluation batches and fixed training batches: one shape each, so one compilation.
     # The two streams' LSTMs share a trainer: three trainers for four runs.
@@ -144,6 +148,7 @@ def test_each_step_and_prediction_compiles_once(trained):
     assert trainers == 3
 
 
+@pytest.mark.heavy
 def test_rerun_skips_finished_stages(trained):
     workdir, summary, sources, _ = trained
     logs = {name: (workdir / name / "metrics.jsonl").read_text() for name in summary["stages"]}

@@ -32,7 +32,8 @@ def pvh_config(num_steps: int = 1):
 
 @pytest.fixture(scope="module")
 def pvh_workdir(tmp_path_factory) -> Path:
-    """The ConvNet trained for one step on the fake capture of seed 0."""
+    """The ConvNet trained for one step on the fake capture of seed 0 (12 s on 2 cores: the tests
+    that read it are marked heavy)."""
     workdir = tmp_path_factory.mktemp("pvh") / "work"
     pipeline.train_and_evaluate(pvh_config(), workdir, sources().__getitem__)
     return workdir
@@ -48,6 +49,7 @@ def _snapshot(workdir: Path) -> dict[str, int]:
             for p in workdir.rglob("*") if p.is_file()}
 
 
+@pytest.mark.heavy
 def test_another_dataset_is_refused_naming_what_differs(copy):
     before = _snapshot(copy)
     # Same subjects, sequences and frame counts: only the examples' content differs.
@@ -58,6 +60,7 @@ def test_another_dataset_is_refused_naming_what_differs(copy):
     assert _snapshot(copy) == before
 
 
+@pytest.mark.heavy
 def test_another_config_is_refused_naming_the_key(copy):
     config = pvh_config()
     config.pvh.train.learning_rate = 2e-3
@@ -89,6 +92,7 @@ def test_run_control_keys_may_change_between_runs(tmp_path):
             config, {"test_seen": FakeCapture(subjects=(3,), num_frames=2)}))
 
 
+@pytest.mark.heavy
 def test_outputs_without_a_fingerprint_are_refused(copy, tmp_path):
     (copy / "fingerprint.json").unlink()
     with pytest.raises(ValueError, match=r"holds training outputs \(cache, predictions, pvh, "
@@ -101,6 +105,7 @@ def test_outputs_without_a_fingerprint_are_refused(copy, tmp_path):
     assert (sweep_point / "fingerprint.json").exists()
 
 
+@pytest.mark.heavy
 def test_a_cut_short_summary_is_read_as_absent(copy, caplog):
     (copy / "summary.json").write_text('{"stages": {"pvh": {"best_st')
     with caplog.at_level(logging.WARNING, logger="tcjax.training.pipeline"):
@@ -110,6 +115,7 @@ def test_a_cut_short_summary_is_read_as_absent(copy, caplog):
     assert summary["stages"]["pvh"]["best_step"] == 1
 
 
+@pytest.mark.heavy
 def test_a_resumed_run_logs_each_step_once(copy):
     metrics = copy / "pvh" / "metrics.jsonl"
     # A run killed after logging step 2, before its checkpoint, mid-way through a line.
