@@ -12,6 +12,10 @@ S1 spells Photo ``TakingPhoto`` (renamed), S11 ``Directions`` has the release's 
 
 import pytest
 
+# The harness's build of both builder configs takes 16-19 s on 2 cores: the module runs in
+# `make test-heavy`, not `make test`.
+pytestmark = pytest.mark.heavy
+
 pytest.importorskip("dill", reason="tfds.testing needs dill (add it to the dev extra)")
 pytest.importorskip("cdflib", reason="the .[h36m] extra")
 
