@@ -111,6 +111,7 @@ def die_building_walking2(entry, calibration, skeleton, options, out_dir, progre
     raise AssertionError("the pool should have broken before this")
 
 
+@pytest.mark.heavy  # two worker processes start (and import the builder) to be killed
 def test_a_worker_killed_by_a_signal_names_its_sequence(capture, tmp_path):
     index = tc.index_capture(capture)
     entries = [index.get(1, "walking2"), index.get(1, "rom1")]

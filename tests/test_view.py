@@ -1,4 +1,7 @@
-"""tcjax.view: the Rerun recording of a capture and a run, read back from the .rrd file."""
+"""tcjax.view: the Rerun recording of a capture and a run, read back from the .rrd file.
+
+The tests that write a recording (about 20 CPU-s together, half of it the first one's) are
+marked heavy; the conventions and the refusals run in ``make test``."""
 
 from __future__ import annotations
 
@@ -47,6 +50,7 @@ def recorded(capture, tmp_path):
     return written, _read(written.path)
 
 
+@pytest.mark.heavy
 def test_the_recording_holds_every_camera_frame_and_stream(recorded):
     written, got = recorded
     assert (written.start, written.stop) == (0, FRAMES)
@@ -65,6 +69,7 @@ def test_the_recording_holds_every_camera_frame_and_stream(recorded):
     assert len(got["/world/imu/bone_axes"]["Arrows3D:vectors"][0]) == 3 * len(IMU_SITES)
 
 
+@pytest.mark.heavy
 def test_the_hull_is_drawn_where_the_performer_is(recorded):
     """The PVH's voxels (found and centred without ground truth) sit on the Vicon skeleton: the
     hull's mean within 0.3 m of the joints' mean in every frame that shows one."""
@@ -80,6 +85,7 @@ def test_the_hull_is_drawn_where_the_performer_is(recorded):
         assert np.abs(points - body.mean(0)).max() < 1.2  # inside the 2.4 m volume
 
 
+@pytest.mark.heavy
 def test_cameras_carry_the_calibration_in_the_opencv_convention(recorded, capture):
     _, got = recorded
     cams = tc.read_calibration(tc.calibration_path(capture))
@@ -107,6 +113,7 @@ def test_the_matrices_read_back_as_the_rerun_convention_expects():
     np.testing.assert_allclose(np.reshape(stored, (3, 3), order="F"), R, atol=1e-7)
 
 
+@pytest.mark.heavy
 def test_imu_frames_agree_with_vicon_and_a_convention_error_shows(recorded, capture, tmp_path):
     _, got = recorded
     right = np.stack([_series(got, f"/imu_error_deg/{s}")[1] for s in IMU_SITES])
@@ -159,6 +166,7 @@ def _workdir(tmp_path, capture, offsets_mm, takes=((1, "walking2"),)):
     return workdir
 
 
+@pytest.mark.heavy
 def test_a_run_adds_each_stream_with_its_errors(capture, tmp_path):
     workdir = _workdir(tmp_path, capture, {"pvh": 50.0, "fused": 20.0})
     written = view.record(tmp_path / "run.rrd", capture, 1, "walking2", image_width=32,
@@ -200,6 +208,7 @@ def test_bad_arguments_are_named(capture, tmp_path, capsys, args, message):
     assert not (tmp_path / "v.rrd").exists()
 
 
+@pytest.mark.heavy
 def test_the_command_writes_the_recording(capture, tmp_path, capsys):
     out = tmp_path / "v.rrd"
     argv = ["view", f"--capture={capture}", "--sequence=s4/acting3", f"--out={out}",
@@ -209,6 +218,7 @@ def test_the_command_writes_the_recording(capture, tmp_path, capsys):
     assert sorted(_read(out)["/world/vicon/joints"]["frame"]) == [1, 2]
 
 
+@pytest.mark.heavy
 def test_the_command_follows_the_evaluated_sequence_of_a_workdir(capture, tmp_path, capsys):
     """Without --sequence, the first unseen subject's take (as tcjax.evaluate's pictures)."""
     workdir = _workdir(tmp_path, capture, {"pvh": 10.0}, takes=((1, "walking2"), (4, "acting3")))
