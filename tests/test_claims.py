@@ -135,6 +135,16 @@ def test_a_missing_stream_or_bad_parameters():
         scoring.claims_check({}, takes, resamples=0)
 
 
+def test_a_stream_passed_through_is_neither_better_nor_worse():
+    """A stage that kept its step 0 returns its input up to float rounding: no verdict."""
+    takes = _takes(5, 5, 5)
+    baseline = np.random.default_rng(6).uniform(30, 60, size=15)
+    c = _claim(baseline - 1e-6, baseline, takes)
+    assert c["verdict"] == c["bootstrap_verdict"] == "not resolved"
+    c = _claim(baseline + 1e-6, baseline, takes)
+    assert c["verdict"] == "not resolved"
+
+
 def test_the_t_interval_is_scipys_over_take_means_when_takes_are_equal():
     rng = np.random.default_rng(4)
     takes = _takes(*[9] * 6)

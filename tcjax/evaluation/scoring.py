@@ -26,9 +26,10 @@ keeps its coverage for take margins that are roughly normal; ``tests/test_claims
 both. The percentile bootstrap (``BOOTSTRAP_RESAMPLES`` resamples of T takes drawn with
 replacement, seed ``BOOTSTRAP_SEED``, both streams' MPJPE recomputed on the pooled frames) stays
 as a second column, ``bootstrap_interval_mm``. The verdict is ``holds`` when the interval lies
-above 0, ``fails`` below, ``not resolved`` when it contains 0 — and with a single take, where
-there is no take-to-take spread and no interval. ``holds`` (bool) stays in ``claims.json`` as
-the point estimate alone (the stream's MPJPE is lower); read ``verdict``.
+above 0, ``fails`` below, ``not resolved`` when it contains 0 or lies within ``NEGLIGIBLE_MM``
+of it — and with a single take, where there is no take-to-take spread and no interval.
+``holds`` (bool) stays in ``claims.json`` as the point estimate alone (the stream's MPJPE is
+lower); read ``verdict``.
 """
 
 from __future__ import annotations
@@ -374,13 +375,21 @@ def take_t_interval(margin_N: np.ndarray, take_N: np.ndarray, confidence: float
     return mean - half, mean + half
 
 
+NEGLIGIBLE_MM = 0.05
+"""Differences this small (half the tables' 0.1 mm resolution) decide no claim: a stage that
+passes its input through (its step 0 kept) differs from it by float rounding alone, which a
+zero-width interval would otherwise call a win or a loss."""
+
+
 def verdict(interval_mm: tuple[float, float] | None) -> str:
-    """``"holds"`` when the interval of baseline − stream lies above 0, ``"fails"`` below 0,
-    ``"not resolved"`` when it contains 0 or there is none (fewer than two takes)."""
+    """``"holds"`` when the interval of baseline − stream lies above ``NEGLIGIBLE_MM``,
+    ``"fails"`` below −``NEGLIGIBLE_MM``, ``"not resolved"`` when it reaches into
+    [−``NEGLIGIBLE_MM``, ``NEGLIGIBLE_MM``] or there is none (fewer than two takes)."""
     if interval_mm is None:
         return "not resolved"
     lo, hi = interval_mm
-    return "holds" if lo > 0 else "fails" if hi < 0 else "not resolved"
+    return ("holds" if lo > NEGLIGIBLE_MM else "fails" if hi < -NEGLIGIBLE_MM
+            else "not resolved")
 
 
 def claim_interval(stream_N: np.ndarray, baseline_N: np.ndarray, take_N: np.ndarray,
