@@ -28,6 +28,14 @@ def average_fusion(vision_BxJx3: jax.Array, imu_BxJx3: jax.Array) -> jax.Array:
     return 0.5 * (vision_BxJx3 + imu_BxJx3)
 
 
+GATE_LOGIT_SCALE = 100.0
+"""The gate's logit is ``GATE_LOGIT_SCALE · θ``. RMSprop and Adam move every parameter by about
+the learning rate per step, whatever its scale: at the paper's fusion rate (RMSprop 1e-4) an
+unscaled logit moves at most 0.2 in 2,000 steps, where choosing one stream takes about ±3, so
+the gate would stay at the average. Scaled, it can reach either stream in a few hundred steps
+while the layer's weights move at their own scale (tests/test_positive_controls.py trains the
+gate at that rate)."""
+
 GATES = ("none", "per_joint")
 """``Fusion``'s ``gate``: "none" (the paper's layer alone) or "per_joint" (ours)."""
 
@@ -81,5 +89,5 @@ class Fusion(nnx.Module):
         """What the residual read-out corrects: the average, or the learned per-joint mix."""
         if self.gate_logits is None:
             return average_fusion(vision_BxJx3, imu_BxJx3)
-        w_Jx3 = jax.nn.sigmoid(self.gate_logits[...])
+        w_Jx3 = jax.nn.sigmoid(GATE_LOGIT_SCALE * self.gate_logits[...])
         return w_Jx3 * vision_BxJx3 + (1.0 - w_Jx3) * imu_BxJx3
