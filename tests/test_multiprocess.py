@@ -183,15 +183,16 @@ FUSION = {"what": "fusion", "train": {"batch_size": 4, "eval_batch_size": 4, "nu
 @pytest.mark.heavy
 def test_two_processes_train_as_two_devices_and_resume_after_kill_9(tmp_path):
     # The fusion layer, 4 steps of a global batch of 4 (2 rows per process), validated and
-    # checkpointed at steps 2 and 4. Both processes linger after the step-2 checkpoint; one is
-    # killed; the relaunched pair resumes at step 2 and must end where the reference ends.
+    # checkpointed at steps 0 (its initial state: validate_at_start), 2 and 4. Both processes
+    # linger after the step-2 checkpoint; one is killed; the relaunched pair resumes at step 2
+    # and must end where the reference ends.
     layout = _layout(tmp_path / "layout.json", FUSION)
     two_devices(tmp_path / "two_devices", layout)
     procs = two_processes(tmp_path / "two_processes", layout, linger="fusion:2")
     survivor_s = kill_one_after_checkpoint(procs, tmp_path / "two_processes", victim=1)
     print(f"process 0 exited {survivor_s:.1f} s after process 1 was killed")
     lines = step_lines(tmp_path / "two_processes" / "fusion")
-    assert [x["step"] for x in lines] == [1, 2, 2]  # killed after step 2's checkpoint
+    assert [x["step"] for x in lines] == [0, 1, 2, 2]  # killed after step 2's checkpoint
     _finish(two_processes(tmp_path / "two_processes", layout))
     task = stages.fusion_task(tiny_config().fusion, 21)
     assert_same_run(tmp_path / "two_devices", tmp_path / "two_processes", {"fusion": task})
