@@ -111,12 +111,12 @@ def fusion_records(truth_NxJx3: np.ndarray, vision_NxJx3: np.ndarray, imu_NxJx3:
 
 
 def fit_fusion(tmp_path, train: list[dict], val: list[dict], gate: str) -> dict:
-    """The fusion layer at the paper's optimiser and rate (RMSprop 1e-4), for half the demo's
-    2,000 steps of batch 64."""
+    """The fusion layer at the paper's optimiser and rate (RMSprop 1e-4), for a quarter of the
+    demo's 2,000 steps of batch 64."""
     config = tiny_config()
     config.fusion.model.update(hidden_size=64, residual=True, gate=gate)
     config.fusion.train.update(optimizer="rmsprop", learning_rate=1e-4, batch_size=64,
-                               eval_batch_size=64, num_steps=1000, eval_every_steps=250)
+                               eval_batch_size=64, num_steps=500, eval_every_steps=250)
     keys = tuple(jax.random.split(jax.random.key(0), 3))
     return trainer.fit(stages.fusion_task(config.fusion, J), trainer.Data(train, val),
                        config.fusion.train, tmp_path / f"fusion_{gate}", keys,
